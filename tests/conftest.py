@@ -40,7 +40,7 @@ def example_seq():
 @pytest.fixture(scope="session")
 def example_tracker(example_seq):
     """The default-configuration tracker of the example (body estimated and radii calibrated at frame 0)."""
-    from apsojax.track import Tracker, TrackerConfig
+    from apsojax import Tracker, TrackerConfig
 
     return Tracker.for_sequence(example_seq, TrackerConfig(method="hpso"))
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from apsojax.body import DOF_INDEX, DOF_NAMES, SEGMENT_NAMES
-from apsojax.hierarchy import TABLE2, flat_hierarchy, hpso_hierarchy, scatter_dofs, step_names
+from apsojax.hierarchy import TABLE2, Hierarchy, Step, flat_hierarchy, hpso_hierarchy, scatter_dofs
 
 # Written out from the paper's Table 2 (names and DOFs, in order).
 PAPER_TABLE2 = (
@@ -37,8 +37,8 @@ def hier(request):
 def test_table2_steps_names_and_dofs_in_order():
     assert len(TABLE2) == 12
     assert [(s.name, tuple(s.dofs)) for s in TABLE2] == list(PAPER_TABLE2)
-    assert step_names(12) == tuple(n for n, _ in PAPER_TABLE2)
-    assert step_names(1) == ("all",)
+    assert hpso_hierarchy().names == tuple(n for n, _ in PAPER_TABLE2)
+    assert flat_hierarchy().names == ("all",)
     # spot checks quoted in the paper
     assert TABLE2[3].dofs == ("alpha3", "beta3", "alpha4", "beta4")
     assert TABLE2[4].dofs == ("gamma4", "beta5")

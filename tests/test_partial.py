@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 
 from apsojax.fitness import FitnessConfig, coverage, fixed_part, partial_swarm_fitness, swarm_fitness
-from apsojax.hierarchy import flat_hierarchy, hpso_hierarchy, moved_segments, partial_layout, scatter_dofs
+from apsojax.body import SEGMENT_NAMES
+from apsojax.hierarchy import flat_hierarchy, hpso_hierarchy, moved_segments, scatter_dofs
 
 
 def test_moved_segments_follow_the_tree():
-    assert moved_segments(("rx",)) == moved_segments(("alpha1",)) == frozenset(
-        s for s in moved_segments(("rx",))
-    ) and len(moved_segments(("rx",))) == 18
+    # the root's position and orientation move every segment
+    assert moved_segments(("rx",)) == moved_segments(("alpha1",)) == frozenset(SEGMENT_NAMES)
     assert moved_segments(("beta5",)) == {"llowerarm", "lhand"}
     assert moved_segments(("gamma9",)) == {"neck", "head"}
     assert moved_segments(("beta2",)) == {"torso", "neck", "head", "lclavicle", "lupperarm", "llowerarm", "lhand",
@@ -23,22 +23,21 @@ def test_moved_segments_follow_the_tree():
 @pytest.mark.parametrize("scoring", ["placed", "whole"])
 def test_layout_covers_exactly_the_scored_moving_segments(scoring):
     from apsojax.hierarchy import TABLE2
-    from apsojax.body import SEGMENT_NAMES
 
     h = hpso_hierarchy(scoring)
-    groups = partial_layout(h)
+    groups = h.groups
     assert [g.start for g in groups][0] == 0 and groups[-1].stop == 12
     assert all(a.stop == b.start for a, b in zip(groups, groups[1:]))
     w = np.asarray(h.seg_weights)
     for g in groups:
         for j, k in enumerate(range(g.start, g.stop)):
-            got = {SEGMENT_NAMES[i] for i in g.seg_index[j][g.seg_valid[j]]}
+            got = {SEGMENT_NAMES[i] for i in np.asarray(g.seg_index[j])[np.asarray(g.seg_valid[j])]}
             want = {s for i, s in enumerate(SEGMENT_NAMES) if w[k, i] > 0} & moved_segments(TABLE2[k].dofs)
             assert got == want, (k, got, want)
     # fewer segments per particle than the 18 of the full evaluation, on average
-    per_step = np.concatenate([g.seg_valid.sum(1) for g in groups])
+    per_step = np.concatenate([np.sum(g.seg_valid, 1) for g in groups])
     assert per_step.mean() < 18 / 2
-    assert partial_layout(flat_hierarchy())[0].seg_valid.sum() == 18
+    assert np.sum(flat_hierarchy().groups[0].seg_valid) == 18
 
 
 @pytest.mark.parametrize("silhouette, scoring", [("symmetric", "placed"), ("paper", "whole")])
@@ -50,10 +49,10 @@ def test_partial_equals_full_and_ranks_particles_the_same(example_tracker, examp
     obs = example_obs[5]
     pose = jnp.asarray(example_gt_poses[4], jnp.float32)  # the step starts at the previous frame's pose
     scatter = jax.vmap(scatter_dofs, in_axes=(None, None, None, 0))
-    for g in partial_layout(h):
+    for g in h.groups:
         for j, k in enumerate(range(g.start, g.stop)):
             idx, valid, w = h.dof_index[k], h.dof_valid[k], h.seg_weights[k]
-            u = jax.random.uniform(jax.random.PRNGKey(k), (24, idx.shape[0]), minval=-1.0, maxval=1.0)
+            u = jax.random.uniform(jax.random.key(k), (24, idx.shape[0]), minval=-1.0, maxval=1.0)
             poses = scatter(pose, idx, valid, pose[idx] + u * h.half_range[k])
             cov = coverage(tr.model, tr.cameras, obs, pose, w <= 0) if silhouette == "symmetric" else None
             full = np.asarray(swarm_fitness(tr.model, tr.cameras, obs, poses, w, fc, cov))

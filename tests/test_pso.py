@@ -19,6 +19,7 @@ TRACES: collections.Counter[str] = collections.Counter()
 CENTRE = jnp.array([1.0, -2.0, 0.5])
 LOWER3 = jnp.full(3, -5.0)
 UPPER3 = jnp.full(3, 5.0)
+BOX3 = pso.Bounds(LOWER3, UPPER3)
 N_PARTICLES = 10
 
 
@@ -44,10 +45,9 @@ def rastrigin(x, args=None):
 
 def _run_sphere(key, inertia_start):
     TRACES["run_sphere"] += 1
-    key_swarm, key_run = jax.random.split(key)
-    x0, v0 = pso.init_swarm(key_swarm, jnp.zeros(3), 5.0, LOWER3, UPPER3, N_PARTICLES)
-    params = pso.PSOParams(inertia_start=inertia_start)
-    return pso.minimise(sphere_batch, x0, v0, LOWER3, UPPER3, params, key_run, args=CENTRE)
+    swarm = pso.init_swarm(key, jnp.zeros(3), 5.0, BOX3, N_PARTICLES)
+    solver = pso.PSO(pso.PSOParams(inertia_start=inertia_start))
+    return pso.minimise(sphere_batch, solver, swarm, BOX3, args=CENTRE)
 
 
 run_sphere = jax.jit(_run_sphere)
@@ -55,9 +55,8 @@ run_sphere_keys = jax.jit(jax.vmap(_run_sphere, in_axes=(0, None)))
 run_sphere_inertias = jax.jit(jax.vmap(_run_sphere, in_axes=(None, 0)))
 
 
-def _run_from_swarm(x0, v0, key):
-    params = pso.PSOParams()
-    return pso.minimise(sphere_batch, x0, v0, LOWER3, UPPER3, params, key, args=CENTRE)
+def _run_from_swarm(swarm):
+    return pso.minimise(sphere_batch, pso.PSO(), swarm, BOX3, args=CENTRE)
 
 
 run_from_swarms = jax.jit(jax.vmap(_run_from_swarm))
@@ -69,19 +68,20 @@ run_rastrigin = jax.jit(
 )
 
 
-def trajectory(fn, x0, v0, lower, upper, params, key, n_steps, args=None):
+def trajectory(fn, swarm, lower, upper, params, n_steps, args=None):
     """All states of a run, stepped with `lax.scan` (index 0 is the initial state)."""
-    state = pso.init(fn, x0, v0, lower, upper, key, args)
+    solver, bounds = pso.PSO(params), pso.Bounds(lower, upper)
+    state = solver.init(fn, swarm, args, bounds)
 
     def body(state, _):
-        state = pso.step(fn, state, params, lower, upper, args)
+        state = solver.step(fn, state, args, bounds)
         return state, state
 
     _, states = jax.lax.scan(body, state, length=n_steps)
     return jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), state, states)
 
 
-run_trajectory = jax.jit(trajectory, static_argnums=(0, 7))
+run_trajectory = jax.jit(trajectory, static_argnums=(0, 5))
 
 
 # --- the inertia schedule ---------------------------------------------------------------------
@@ -114,7 +114,7 @@ def test_minimise_counts_iterations_and_evaluations(inertia_start, expected):
     assert int(sol.n_iterations) == expected
     assert int(sol.state.iteration) == expected
     assert int(sol.n_evaluations) == N_PARTICLES * (expected + 1)
-    assert not bool(sol.truncated)
+    assert int(sol.result) == pso.RESULTS.successful
 
 
 def test_evaluations_are_counted_honestly():
@@ -124,27 +124,36 @@ def test_evaluations_are_counted_honestly():
         jax.debug.callback(lambda x: rows.append(x.shape[0]), x)
         return sphere_batch(x, centre)
 
-    key_swarm, key_run = jax.random.split(jax.random.key(3))
-    x0, v0 = pso.init_swarm(key_swarm, jnp.zeros(3), 5.0, LOWER3, UPPER3, N_PARTICLES)
-    params = pso.PSOParams(inertia_start=0.5)
-    sol = jax.jit(
-        lambda: pso.minimise(counting_sphere, x0, v0, LOWER3, UPPER3, params, key_run, args=CENTRE)
-    )()
+    swarm = pso.init_swarm(jax.random.key(3), jnp.zeros(3), 5.0, BOX3, N_PARTICLES)
+    solver = pso.PSO(pso.PSOParams(inertia_start=0.5))
+    sol = jax.jit(lambda: pso.minimise(counting_sphere, solver, swarm, BOX3, args=CENTRE))()
     jax.effects_barrier()
     assert sum(rows) == int(sol.n_evaluations) == N_PARTICLES * (33 + 1)
 
 
-def test_max_iterations_truncates():
-    key_swarm, key_run = jax.random.split(jax.random.key(0))
-    x0, v0 = pso.init_swarm(key_swarm, jnp.zeros(3), 5.0, LOWER3, UPPER3, N_PARTICLES)
-    sol = jax.jit(
-        lambda: pso.minimise(
-            sphere_batch, x0, v0, LOWER3, UPPER3, pso.PSOParams(), key_run, args=CENTRE,
-            max_iterations=7,
-        )
-    )()
-    assert int(sol.n_iterations) == 7
-    assert bool(sol.truncated)
+def test_max_iterations_truncates_with_a_result_code():
+    swarm = pso.init_swarm(jax.random.key(0), jnp.zeros(3), 5.0, BOX3, N_PARTICLES)
+    run = jax.jit(lambda solver: pso.minimise(sphere_batch, solver, swarm, BOX3, args=CENTRE))
+    sol = run(pso.PSO(max_iterations=7))
+    assert int(sol.n_iterations) == 7 and int(sol.n_evaluations) == N_PARTICLES * 8
+    assert int(sol.result) == pso.RESULTS.max_iterations_reached
+    # a cap at the schedule's own length is not a truncation
+    sol = run(pso.PSO(max_iterations=60))
+    assert int(sol.n_iterations) == 60 and int(sol.result) == pso.RESULTS.successful
+
+
+def test_solver_methods_share_one_signature_and_terminate_agrees_with_minimise():
+    solver, bounds = pso.PSO(pso.PSOParams(inertia_start=0.5), max_iterations=100), BOX3
+    swarm = pso.init_swarm(jax.random.key(9), jnp.zeros(3), 5.0, bounds, N_PARTICLES)
+    state = solver.init(sphere_batch, swarm, CENTRE, bounds)
+    steps = 0
+    while not bool(solver.terminate(sphere_batch, state, CENTRE, bounds)[0]):
+        state = solver.step(sphere_batch, state, CENTRE, bounds)
+        steps += 1
+    sol = jax.jit(lambda: pso.minimise(sphere_batch, solver, swarm, bounds, args=CENTRE))()
+    assert steps == int(sol.n_iterations) == 33
+    np.testing.assert_allclose(state.gbest_x, sol.x, atol=1e-5)  # eager vs jitted: float rounding only
+    assert int(solver.terminate(sphere_batch, state, CENTRE, bounds)[1]) == pso.RESULTS.successful
 
 
 # --- it finds minima --------------------------------------------------------------------------
@@ -179,11 +188,8 @@ WALL_CENTRE = jnp.array([6.0, -1.0, 0.0, 0.3])
 
 
 def wall_trajectory(params, seed=42):
-    key_swarm, key_run = jax.random.split(jax.random.key(seed))
-    x0, v0 = pso.init_swarm(key_swarm, jnp.zeros(4), 2.0, WALL_LOWER, WALL_UPPER, 8)
-    return run_trajectory(
-        sphere_batch, x0, v0, WALL_LOWER, WALL_UPPER, params, key_run, 60, WALL_CENTRE
-    )
+    swarm = pso.init_swarm(jax.random.key(seed), jnp.zeros(4), 2.0, pso.Bounds(WALL_LOWER, WALL_UPPER), 8)
+    return run_trajectory(sphere_batch, swarm, WALL_LOWER, WALL_UPPER, params, 60, WALL_CENTRE)
 
 
 def test_invariants_along_a_run():
@@ -205,20 +211,19 @@ def test_invariants_along_a_run():
 
 
 def test_ties_keep_the_old_best():
-    key_swarm, key_run = jax.random.split(jax.random.key(5))
-    x0, v0 = pso.init_swarm(key_swarm, jnp.zeros(3), 5.0, LOWER3, UPPER3, N_PARTICLES)
-    states = run_trajectory(flat, x0, v0, LOWER3, UPPER3, pso.PSOParams(), key_run, 5)
-    np.testing.assert_array_equal(states.gbest_x, jnp.broadcast_to(x0[0], (6, 3)))
-    np.testing.assert_array_equal(states.pbest_x, jnp.broadcast_to(x0, (6, N_PARTICLES, 3)))
+    swarm = pso.init_swarm(jax.random.key(5), jnp.zeros(3), 5.0, BOX3, N_PARTICLES)
+    states = run_trajectory(flat, swarm, LOWER3, UPPER3, pso.PSOParams(), 5)
+    np.testing.assert_array_equal(states.gbest_x, jnp.broadcast_to(swarm.x[0], (6, 3)))
+    np.testing.assert_array_equal(states.pbest_x, jnp.broadcast_to(swarm.x, (6, N_PARTICLES, 3)))
 
 
 def test_nan_is_never_a_best():
     # NaN wherever x_0 < 0; the finite part's minimum is at (1, 1).
     lower, upper = jnp.full(2, -3.0), jnp.full(2, 3.0)
-    key_swarm, key_run = jax.random.split(jax.random.key(7))
-    x0, v0 = pso.init_swarm(key_swarm, jnp.zeros(2), 3.0, lower, upper, N_PARTICLES)
+    swarm = pso.init_swarm(jax.random.key(7), jnp.zeros(2), 3.0, pso.Bounds(lower, upper), N_PARTICLES)
+    x0 = swarm.x
     assert bool(jnp.any(jnp.isnan(partly_nan(x0, None))))  # some NaN at the start
-    states = run_trajectory(partly_nan, x0, v0, lower, upper, pso.PSOParams(), key_run, 60)
+    states = run_trajectory(partly_nan, swarm, lower, upper, pso.PSOParams(), 60)
     pbest_f = np.asarray(states.pbest_f)
     assert not np.any(np.isnan(pbest_f)) and not np.any(np.isnan(states.gbest_f))
     assert np.all(np.isfinite(states.gbest_f))
@@ -230,7 +235,7 @@ def test_nan_is_never_a_best():
     # A swarm that starts entirely in the NaN region has no finite best, not a NaN one,
     # and recovers once a particle reaches the finite part (same compilation as above).
     x0_nan = x0.at[:, 0].set(-jnp.abs(x0[:, 0]) - 0.1)
-    states = run_trajectory(partly_nan, x0_nan, v0, lower, upper, pso.PSOParams(), key_run, 60)
+    states = run_trajectory(partly_nan, swarm._replace(x=x0_nan), lower, upper, pso.PSOParams(), 60)
     assert np.all(np.isposinf(states.pbest_f[0])) and np.isposinf(states.gbest_f[0])
     assert not np.any(np.isnan(states.pbest_f)) and not np.any(np.isnan(states.gbest_f))
     assert np.isfinite(states.gbest_f[-1]) and float(states.gbest_x[-1, 0]) >= 0.0
@@ -250,9 +255,9 @@ def test_velocity_clamp_holds():
 
     @jax.jit
     def one_move(key):
-        state = pso.init(sphere_batch, x0, v0, LOWER3, UPPER3, key, CENTRE)
-        params = pso.PSOParams(vmax_fraction=fraction)
-        return pso.step(sphere_batch, state, params, LOWER3, UPPER3, CENTRE)
+        solver = pso.PSO(pso.PSOParams(vmax_fraction=fraction))
+        state = solver.init(sphere_batch, pso.Swarm(x0, v0, key), CENTRE, BOX3)
+        return solver.step(sphere_batch, state, CENTRE, BOX3)
 
     v = np.asarray(one_move(jax.random.key(0)).v)
     vmax = np.asarray(fraction * (UPPER3 - LOWER3))
@@ -275,11 +280,8 @@ def test_vmap_over_keys_matches_separate_runs():
 def test_vmap_over_initial_swarm_matches_separate_runs():
     # Build the swarms exactly as `_run_sphere` does, then vmap over them.
     keys = jax.random.split(jax.random.key(2), 3)
-    key_swarms, key_runs = jax.vmap(jax.random.split, out_axes=1)(keys)
-    x0, v0 = jax.vmap(
-        lambda k: pso.init_swarm(k, jnp.zeros(3), 5.0, LOWER3, UPPER3, N_PARTICLES)
-    )(key_swarms)
-    batched = run_from_swarms(x0, v0, key_runs)
+    swarms = jax.vmap(lambda k: pso.init_swarm(k, jnp.zeros(3), 5.0, BOX3, N_PARTICLES))(keys)
+    batched = run_from_swarms(swarms)
     for i, key in enumerate(keys):
         single = run_sphere(key, 2.0)
         np.testing.assert_allclose(batched.x[i], single.x, rtol=1e-6, atol=1e-7)
@@ -314,8 +316,8 @@ def test_init_swarm():
     lower = jnp.array([-1.0, 0.0, 2.0])
     upper = jnp.array([1.0, 4.0, 2.0])
     centre = jnp.array([0.9, 1.0, 2.0])
-    x0, v0 = jax.jit(pso.init_swarm, static_argnames=("n_particles", "include_centre"))(
-        jax.random.key(0), centre, 0.5, lower, upper, n_particles=50, include_centre=True
+    x0, v0, _ = jax.jit(pso.init_swarm, static_argnames=("n_particles", "include_centre"))(
+        jax.random.key(0), centre, 0.5, pso.Bounds(lower, upper), n_particles=50, include_centre=True
     )
     assert x0.shape == v0.shape == (50, 3)
     assert np.all(np.asarray(x0) >= np.asarray(lower))
@@ -328,11 +330,11 @@ def test_init_swarm():
 
 
 def test_bad_fitness_shape_is_a_trace_time_error():
-    x0 = jnp.zeros((4, 2))
+    x0, box, key = jnp.zeros((4, 2)), pso.Bounds(-1.0, 1.0), jax.random.key(0)
     with pytest.raises(ValueError, match="fitness function"):
-        pso.init(lambda x, a: jnp.sum(x), x0, x0, -1.0, 1.0, jax.random.key(0))
+        pso.PSO().init(lambda x, a: jnp.sum(x), pso.Swarm(x0, x0, key), None, box)
     with pytest.raises(ValueError, match="particles, dims"):
-        pso.init(sphere_batch, jnp.zeros(3), jnp.zeros(3), -1.0, 1.0, jax.random.key(0))
+        pso.PSO().init(sphere_batch, pso.Swarm(jnp.zeros(3), jnp.zeros(3), key), None, box)
 
 
 def sphere_with_aux(y, centre):

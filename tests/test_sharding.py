@@ -37,7 +37,7 @@ def test_sharded_chunks_equal_each_chunk_run_alone(report):
 def test_trial_mesh_uses_the_largest_dividing_device_count():
     import jax
 
-    from apsojax.track import trial_mesh
+    from apsojax.driver import trial_mesh
 
     cpus = jax.devices()[:1] * 1
     assert trial_mesh(6, cpus) is None  # one device: nothing to shard

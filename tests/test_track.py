@@ -10,11 +10,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from apsojax import track
-from apsojax.adaptive import Thresholds
+from apsojax import Tracker, TrackerConfig, TrackerParams
+from apsojax.adaptive import Thresholds, derive_thresholds
 from apsojax.body import BodyDims
 from apsojax.fitness import FitnessConfig
-from apsojax.track import Tracker, TrackerConfig, TrackerParams, derive_thresholds
+from helpers import count_compiles, frame_compiles
 
 # the same static configuration as tests/test_cli.py's, so the compiled programs are shared in a session
 TINY_FIT = FitnessConfig(silhouette="paper", surface_points=100, edge_points=100, coverage_points=32)
@@ -41,16 +41,19 @@ def _params(tau, n_steps=STEPS):
 
 def test_hpso_counts_and_one_compilation_for_many_frames(example_seq, frames):
     obs, pose0 = frames
-    tr = _tracker(example_seq, "hpso")
-    states = tr.init(pose0, n_trials=2, seed=0)
-    states, rec = tr.step(states, obs[1])
-    traced = track.TRACE_COUNT["frame"]
-    for o in obs[2:]:
-        states, rec = tr.step(states, o)
-    # a body of other dimensions reuses the program too
-    other = Tracker(example_seq.cameras, BodyDims.from_joints(np.asarray(example_seq.ground_truth[5])), tr.config)
-    other.step(other.init(pose0, 2, 1), obs[1])
-    assert track.TRACE_COUNT["frame"] == traced
+    # a configuration no other test uses (max_iterations), so its first frame must compile here, exactly once
+    tr = _tracker(example_seq, "hpso", max_iterations=61)
+    with count_compiles() as counts:
+        states = tr.init(pose0, n_trials=2, seed=0)
+        states, rec = tr.step(states, obs[1])
+        first = frame_compiles(counts)
+        for o in obs[2:]:
+            states, rec = tr.step(states, o)
+        # a body of other dimensions reuses the program too
+        other = Tracker(example_seq.cameras, BodyDims.from_joints(np.asarray(example_seq.ground_truth[5])), tr.config)
+        other.step(other.init(pose0, 2, 1), obs[1])
+    assert first == 1 and frame_compiles(counts) == 1
+    np.testing.assert_array_equal(np.asarray(rec.result), 0)  # 61 moves allowed: no search was cut short
     np.testing.assert_array_equal(np.asarray(rec.evaluations), STEPS * N * 61 + 1)  # 60 moves + initial swarm
     assert np.all(np.asarray(rec.start_level) == 2) and np.all(np.asarray(rec.repeats) == 0)
     assert np.all(np.isfinite(np.asarray(rec.joints)))
@@ -91,10 +94,10 @@ def test_apso_state_machine_repeats_and_counts(example_seq, frames):
     np.testing.assert_array_equal(np.asarray(rec.repeats[0]), 0)  # already at the top: no repeat
     assert int(rec.evaluations[0]) == STEPS * N * 61 + 1
     # every quality is good: no repeats, the next frame starts at w0 (same compiled program: params are arrays)
-    traced = track.TRACE_COUNT["frame"]
-    always = Tracker(never.cameras, never.dims, never.config, params=_params(-10.0))
-    s, rec = always.step(always.init(pose0, 2, 0), obs[1])
-    assert track.TRACE_COUNT["frame"] == traced
+    with count_compiles() as counts:
+        always = Tracker(never.cameras, never.dims, never.config, params=_params(-10.0))
+        s, rec = always.step(always.init(pose0, 2, 0), obs[1])
+    assert frame_compiles(counts) == 0
     np.testing.assert_array_equal(np.asarray(rec.repeats[0]), 0)
     assert int(rec.evaluations[0]) == STEPS * N * 34 + 1
     np.testing.assert_array_equal(np.asarray(s.level[0]), 0)
@@ -146,9 +149,10 @@ def test_search_stays_within_bound_factor_boxes(example_seq, frames):
     obs, pose0 = frames
     tr = _tracker(example_seq, "hpso")
     b = 0.5
+    tr.step(tr.init(pose0, n_trials=2, seed=4), obs[1])
     tr.params = eqx.tree_at(lambda p: p.bound_factor, tr.params, jnp.float32(b))  # an array: no recompile
-    traced = track.TRACE_COUNT["frame"]
-    _, rec = tr.step(tr.init(pose0, n_trials=2, seed=4), obs[1])
+    with count_compiles() as counts:
+        _, rec = tr.step(tr.init(pose0, n_trials=2, seed=4), obs[1])
     h = tr.hierarchy
     half = np.zeros(31, np.float32)
     valid = np.asarray(h.dof_valid)
@@ -156,4 +160,15 @@ def test_search_stays_within_bound_factor_boxes(example_seq, frames):
     moved = np.abs(np.asarray(rec.pose) - np.asarray(pose0)[None])
     assert np.all(moved <= b * half + 1e-4)
     assert np.any(moved > 0.6 * b * half)  # the bound is reached, not just respected by a timid swarm
-    assert track.TRACE_COUNT["frame"] - traced <= 1
+    assert frame_compiles(counts) == 0
+
+
+def test_a_search_cut_short_shows_in_the_record(example_seq, frames):
+    """max_iterations below the schedule's 60 moves: every step's search is truncated, and the record says so."""
+    obs, pose0 = frames
+    tr = _tracker(example_seq, "hpso", max_iterations=20)
+    _, rec = tr.step(tr.init(pose0, n_trials=1, seed=0), obs[1])
+    from apsojax.pso import RESULTS
+
+    np.testing.assert_array_equal(np.asarray(rec.result), RESULTS.max_iterations_reached)
+    assert int(rec.evaluations[0]) == STEPS * N * 21 + 1

@@ -13,7 +13,8 @@ import numpy as np
 import apsojax
 from apsojax.fitness import FitnessConfig
 from apsojax.sequence import load_sequence
-from apsojax.track import Tracker, TrackerConfig, trial_mesh
+from apsojax import Tracker, TrackerConfig
+from apsojax.driver import trial_mesh
 
 seq = load_sequence(apsojax.EXAMPLE)
 cfg = TrackerConfig(method="hpso", n_particles=4,
@@ -31,7 +32,8 @@ out["trials_evals_equal"] = bool(np.array_equal(sharded.evaluations, single.eval
 # 4 chunks of frames 0..8 sharded over 4 devices vs each chunk run on its own from its first frame
 chunked = tr.run_chunks(seq, 4, trials=1, seed=5, stop=9, progress=False)
 bounds = np.linspace(0, 9, 5).round().astype(int)
-alone = [tr.run(seq, trials=1, seed=5 + 7919 * c, start=int(a), stop=int(b), progress=False, devices=one)
+alone = [tr.run(seq, trials=1, key=jax.random.fold_in(jax.random.key(5), c), start=int(a), stop=int(b), progress=False,
+                devices=one)
          for c, (a, b) in enumerate(zip(bounds[:-1], bounds[1:]))]  # fmt: skip
 out["chunk_frames"] = chunked.frames.tolist()
 out["alone_frames"] = np.concatenate([r.frames for r in alone]).tolist()

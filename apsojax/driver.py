@@ -1,0 +1,254 @@
+"""The sequence driver: a `Tracker` runs the compiled frame program (`apsojax.track`) over a sequence's frames,
+with trials as a vmap axis, sharded over devices, and hands each frame's records to a callback.
+
+One compiled program per (configuration, shapes): ``_frame_batched`` (trials vmapped), ``_frame_sharded``
+(trials split over a device mesh with ``shard_map``) and ``_frame_chunked`` (chunks × trials, each chunk its own
+frame).
+"""
+
+from __future__ import annotations
+
+import time
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import adaptive
+from .body import Body
+from .cameras import Cameras
+from .fitness import Observations, make_model
+from .hierarchy import Hierarchy
+from .results import TrackResult
+from .track import FrameRecord, Problem, TrackerConfig, TrackerParams, TrackState, init_state, track_frame
+
+__all__ = ["Tracker", "trial_mesh", "frame_program", "TRIAL_AXIS"]
+
+TRIAL_AXIS = "trials"
+
+
+def _trials(config: TrackerConfig, obs_axis):
+    """``track_frame`` vmapped over trials (``obs_axis=None``: one frame's observations for all), or over
+    chunks × trials (``obs_axis=0``: each chunk its own frame)."""
+    trials = jax.vmap(lambda pr, p, s: track_frame(pr, p, s, config), in_axes=(None, None, 0))
+    if obs_axis is None:
+        return trials
+    problem_axes = Problem(None, None, 0, None)
+    return jax.vmap(trials, in_axes=(problem_axes, None, 0))
+
+
+@eqx.filter_jit
+def _frame_batched(problem: Problem, params: TrackerParams, states: TrackState, config: TrackerConfig):
+    return _trials(config, None)(problem, params, states)
+
+
+@eqx.filter_jit
+def _frame_chunked(problem: Problem, params: TrackerParams, states: TrackState, config: TrackerConfig):
+    return _trials(config, 0)(problem, params, states)
+
+
+@eqx.filter_jit
+def _frame_sharded(problem, params, states, config: TrackerConfig, mesh, obs_axis=None):
+    P = jax.sharding.PartitionSpec
+    problem_spec = Problem(P(), P(), P() if obs_axis is None else P(TRIAL_AXIS), P())
+    # NOTE: shard_map rather than a sharded vmap: each device runs its own trials' while-loops (APSO repeats,
+    # PSO iterations) to their own end, with no cross-device agreement on loop conditions per iteration.
+    return jax.shard_map(
+        _trials(config, obs_axis), mesh=mesh, in_specs=(problem_spec, P(), P(TRIAL_AXIS)), out_specs=P(TRIAL_AXIS),
+        check_vma=False,
+    )(problem, params, states)  # fmt: skip
+
+
+def trial_mesh(n_trials: int, devices=None) -> jax.sharding.Mesh | None:
+    """A 1-D mesh over ``devices`` (default: every visible device) for sharding ``n_trials`` batched trials.
+
+    Uses the largest number of devices that divides ``n_trials`` evenly; ``None`` when that is one device
+    (nothing to shard). Under ``jax.distributed`` (multi-host), ``jax.devices()`` lists every host's devices
+    and the mesh spans hosts; :meth:`Tracker.run` then needs ``devices=jax.local_devices()`` per process (it
+    reads records back with ``np.asarray``), see the README.
+    """
+    devices = list(jax.devices() if devices is None else devices)
+    d = max(k for k in range(1, len(devices) + 1) if n_trials % k == 0)
+    return None if d == 1 else jax.sharding.Mesh(np.asarray(devices[:d]), (TRIAL_AXIS,))
+
+
+def frame_program(problem: Problem, params, states, config, mesh=None, chunked: bool = False):
+    """Run one frame for a batch of trials (``states`` with a leading trial axis) in one compiled call; with a
+    ``mesh`` (see :func:`trial_mesh`) the trials are split across its devices. With ``chunked``, ``states`` is
+    (chunks, trials) and ``problem.observations`` has a leading chunk axis (each chunk tracks its own frame)."""
+    if mesh is not None:
+        return _frame_sharded(problem, params, states, config, mesh, 0 if chunked else None)
+    if chunked:
+        return _frame_chunked(problem, params, states, config)
+    return _frame_batched(problem, params, states, config)
+
+
+def _host(rec: FrameRecord) -> FrameRecord:
+    return FrameRecord(*(np.asarray(a) for a in rec))
+
+
+class Tracker:
+    """Tracks sequences: owns the model, cameras, hierarchy, parameters and the compiled frame program.
+
+    **Arguments:**
+    - `cameras`: the rig (`Cameras`).
+    - `dims`: the subject's `BodyDims` (see :meth:`for_sequence` to estimate them from a sequence).
+    - `config`: `TrackerConfig` (static choices).
+    - `hierarchy`: the steps (`Hierarchy`); default: the method's (Table 2 with the config's scoring, or the
+      flat 31-D step for ``"pso"``). A user-defined hierarchy needs its own thresholds for APSO.
+    - `thresholds`: APSO's τ0/τ1 (`adaptive.Thresholds`); default: the bundled ones for this configuration.
+    - `observe_config`: image-cue settings (`observe.ObserveConfig`).
+    - `params`: `TrackerParams`, overriding `thresholds`; default: the configuration file's defaults
+      (:meth:`apsojax.config.RunConfig.params`).
+    - `up`: the world's up direction.
+    """
+
+    def __init__(self, cameras: Cameras, dims, config: TrackerConfig = TrackerConfig(), *,
+                 hierarchy: Hierarchy | None = None, thresholds=None, observe_config=None,
+                 params: TrackerParams | None = None, up=(0.0, 0.0, 1.0)):  # fmt: skip
+        from .config import RunConfig
+        from .observe import ObserveConfig
+
+        self.cameras = cameras
+        self.dims = dims
+        self.body = Body.create(dims, up=up)
+        self.config = config
+        self.model = make_model(self.body, config.fitness)
+        self.hierarchy = config.hierarchy() if hierarchy is None else hierarchy
+        self.observe_config = ObserveConfig() if observe_config is None else observe_config
+        if params is None:
+            params = RunConfig(tracking=config).params(self.hierarchy.n_steps, thresholds=thresholds)
+        if params.tau0.shape != (self.hierarchy.n_steps,):
+            raise ValueError(f"params have thresholds for {params.tau0.shape[0]} steps, the hierarchy has "
+                             f"{self.hierarchy.n_steps}")  # fmt: skip
+        self.params = params
+        self.calibration = None
+
+    @classmethod
+    def for_sequence(cls, seq, config: TrackerConfig = TrackerConfig(), *, dims=None, frame: int = 0, pose=None,
+                     calibrate: bool | None = None, **kw) -> "Tracker":  # fmt: skip
+        """A tracker for ``seq`` with the body of :func:`apsojax.calibrate.resolve_body`: lengths from ``dims``
+        or from ``frame``'s ground truth; radii calibrated (default: when the lengths were estimated) to
+        ``frame``'s images at ``pose`` (the initial pose, default: IK of that frame's ground truth)."""
+        from .calibrate import resolve_body
+
+        dims, cal = resolve_body(seq, dims=dims, frame=frame, pose=pose, calibrate=calibrate, fitness=config.fitness,
+                                 observe_config=kw.get("observe_config"))  # fmt: skip
+        tracker = cls(seq.cameras, dims, config, up=seq.up, **kw)
+        tracker.calibration = cal
+        return tracker
+
+    def pose_from_ground_truth(self, seq, frame: int = 0):
+        """IK of one frame's ground-truth joints: the usual initial pose."""
+        from .ik import fit_pose
+
+        if seq.ground_truth is None:
+            raise ValueError(f"{seq.path}: the sequence has no ground truth; give an initial pose")
+        return fit_pose(self.body, np.asarray(seq.ground_truth[frame])).pose
+
+    def observations(self, seq, frame: int) -> Observations:
+        from .observe import device_observations, observe
+
+        obs = observe(seq, frame, self.observe_config, coverage_points=self.config.fitness.coverage_points)
+        return device_observations(obs, self.cameras)
+
+    def problem(self, obs: Observations) -> Problem:
+        """This tracker's problem for one frame's (or a stack of frames') observations."""
+        return Problem(self.model, self.cameras, obs, self.hierarchy)
+
+    def init(self, pose0, n_trials: int = 1, seed: int = 0, *, key=None) -> TrackState:
+        """Batched initial state: ``n_trials`` trials from the same pose; trial i's key is
+        ``fold_in(key, i)`` with ``key = jax.random.key(seed)`` unless given."""
+        level = 0 if self.config.method == "apso" else adaptive.TOP_LEVEL
+        key = jax.random.key(seed) if key is None else key
+        keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(n_trials))
+        return jax.vmap(lambda k: init_state(pose0, k, self.hierarchy.n_steps, level))(keys)
+
+    def step(self, states: TrackState, obs: Observations, mesh=None) -> tuple[TrackState, FrameRecord]:
+        """One frame for every trial in ``states`` (one compiled call; sharded over ``mesh`` if given)."""
+        return frame_program(self.problem(obs), self.params, states, self.config, mesh)
+
+    def run(self, seq, pose0=None, *, trials: int = 1, seed: int = 0, start: int = 0, stop: int | None = None,
+            progress: bool = True, batch: bool = True, devices=None, on_frame=None, key=None) -> TrackResult:  # fmt: skip
+        """Track frames ``start+1 .. stop-1`` of ``seq`` from ``pose0`` at frame ``start`` (default: IK of the
+        ground truth there); frames are read from disk one at a time.
+
+        With ``batch`` (default) the ``trials`` run as one vmapped program per frame, sharded over
+        ``devices`` (default: every visible device; see :func:`trial_mesh`). Without it they run one after
+        another through the same compiled single-trial program: under vmap, APSO's while-loops run in
+        lockstep until the slowest trial is done, so a batch costs what its worst trial costs, while alone
+        each trial really skips the iterations it saves. ``on_frame(frame, record, seconds)``, if given, is
+        called after every frame with that frame's `FrameRecord` (NumPy, leading trial axis) and the seconds
+        its call took, e.g. to append it to a run folder, so that an interruption loses nothing. ``key``
+        (default ``jax.random.key(seed)``) is the run's key: trial i draws from ``fold_in(key, i)``.
+        """
+        from tqdm.auto import tqdm
+
+        stop = seq.n_frames if stop is None else stop
+        pose0 = self.pose_from_ground_truth(seq, start) if pose0 is None else pose0
+        states = self.init(pose0, trials, seed, key=key)
+        groups = [slice(0, trials)] if batch else [slice(i, i + 1) for i in range(trials)]
+        mesh = trial_mesh(trials, devices) if batch else None
+        records, seconds = [], []
+        frames = range(start + 1, stop)
+        for f in tqdm(frames, desc=f"{self.config.method} {seq.name}", disable=not progress, unit="frame"):
+            obs = self.observations(seq, f)
+            t0 = time.perf_counter()
+            new, recs = [], []
+            for g in groups:
+                s, rec = self.step(jax.tree.map(lambda a: a[g], states), obs, mesh)
+                new.append(s)
+                recs.append(rec)
+            states = jax.tree.map(lambda *a: jnp.concatenate(a), *new) if len(new) > 1 else new[0]
+            rec = _host(jax.tree.map(lambda *a: jnp.concatenate(a), *recs) if len(recs) > 1 else recs[0])
+            seconds.append(time.perf_counter() - t0)
+            records.append(rec)
+            if on_frame is not None:
+                on_frame(f, rec, seconds[-1])
+        return TrackResult.from_records(records, seconds, np.asarray(frames))
+
+    def run_chunks(self, seq, chunks: int, *, trials: int = 1, seed: int = 0, start: int = 0,
+                   stop: int | None = None, progress: bool = True, devices=None) -> TrackResult:  # fmt: skip
+        """Track ``start .. stop-1`` as ``chunks`` independent pieces run side by side (one program per step
+        of all chunks, sharded over ``devices`` by chunk), for long sequences on many devices.
+
+        Each chunk starts from the ground truth (IK) at its first frame, so the sequence needs ground truth,
+        and a tracking failure in one chunk never reaches the next. Chunk c's trials draw from
+        ``fold_in(key(seed), c)``. The result holds the tracked frames (every frame but the chunk starts,
+        listed in ``frames``) in frame order, as :meth:`run`'s does.
+        """
+        from tqdm.auto import tqdm
+
+        stop = seq.n_frames if stop is None else stop
+        n = stop - start
+        if not 1 <= chunks <= n // 2:
+            raise ValueError(f"chunks must be between 1 and {n // 2} for {n} frames, got {chunks}")
+        bounds = np.linspace(start, stop, chunks + 1).round().astype(int)
+        firsts, length = bounds[:-1], int(np.max(np.diff(bounds)))
+        key = jax.random.key(seed)
+        states = jax.tree.map(lambda *a: jnp.stack(a), *[
+            self.init(self.pose_from_ground_truth(seq, int(f)), trials, key=jax.random.fold_in(key, c))
+            for c, f in enumerate(firsts)])  # fmt: skip
+        mesh = trial_mesh(chunks, devices)
+        per_chunk: list[list] = [[] for _ in range(chunks)]
+        seconds, cache = [], {}
+        for i in tqdm(range(1, length), desc=f"{self.config.method} {seq.name} ×{chunks}", disable=not progress,
+                      unit="step"):  # fmt: skip
+            # a chunk that has ended re-tracks its last frame (results dropped below)
+            frame = [min(int(f) + i, int(b) - 1) for f, b in zip(firsts, bounds[1:])]
+            cache = {f: cache[f] if f in cache else self.observations(seq, f) for f in set(frame)}
+            obs = jax.tree.map(lambda *a: jnp.stack(a), *[cache[f] for f in frame])
+            t0 = time.perf_counter()
+            states, rec = frame_program(self.problem(obs), self.params, states, self.config, mesh, chunked=True)
+            rec = _host(rec)
+            seconds.append(time.perf_counter() - t0)
+            for c in range(chunks):
+                if firsts[c] + i < bounds[c + 1]:
+                    per_chunk[c].append(FrameRecord(*(a[c] for a in rec)))
+        records, secs, frames = [], [], []
+        for c in range(chunks):
+            records += per_chunk[c]
+            secs += seconds[: len(per_chunk[c])]
+            frames += list(range(int(firsts[c]) + 1, int(bounds[c + 1])))
+        return TrackResult.from_records(records, secs, np.asarray(frames))

@@ -1,0 +1,107 @@
+"""The sequence driver (`apsojax.driver`): a user-defined hierarchy end to end, the one body resolver, the
+per-frame callback and explicit keys."""
+
+import numpy as np
+import pytest
+
+from apsojax import TABLE2, Hierarchy, Step, Tracker, TrackerConfig
+from apsojax.calibrate import resolve_body
+from apsojax.config import load_config
+from apsojax.fitness import FitnessConfig
+from apsojax.track import FrameRecord
+
+TINY_FIT = FitnessConfig(silhouette="paper", surface_points=100, edge_points=100, coverage_points=32)
+N = 4
+_R = {d: r for s in TABLE2 for d, r in zip(s.dofs, s.half_range)}
+
+
+def _step(name, dofs, segments):
+    return Step(name, tuple(dofs), tuple(segments), tuple(_R[d] for d in dofs))
+
+
+# a user's own hierarchy: Table 2's root steps, then torso and head together, then both legs at once (the arms
+# stay at the initial pose)
+FOUR_STEPS = (
+    _step("position", ("rx", "ry", "rz"), TABLE2[0].segments),
+    _step("orientation", ("alpha1", "beta1", "gamma1"), ()),
+    _step("torso and head", ("beta2", "gamma2", "alpha9", "beta9", "gamma9"), ()),
+    _step("legs", ("alpha10", "beta10", "gamma10", "beta11", "alpha12", "beta12", "gamma12", "beta13"),
+          ("lupperleg", "llowerleg", "lfoot", "rupperleg", "rlowerleg", "rfoot")),
+)  # fmt: skip
+FIT = FitnessConfig(surface_points=100, edge_points=100, coverage_points=32)
+
+
+def test_a_four_step_hierarchy_tracks_the_example_end_to_end(example_seq, example_tracker, example_gt_poses):
+    h = Hierarchy.build(FOUR_STEPS, "placed")
+    assert h.n_steps == 4 and h.names == ("position", "orientation", "torso and head", "legs") and h.max_dofs == 8
+    assert h.groups[0].start == 0 and h.groups[-1].stop == 4  # its own partial-evaluation layout
+    runs = {}
+    for partial in (True, False):
+        tr = Tracker(example_seq.cameras, example_tracker.dims, TrackerConfig(method="hpso", fitness=FIT,
+                     partial=partial), hierarchy=h, up=example_seq.up)  # fmt: skip
+        seen = []
+        runs[partial] = tr.run(example_seq, trials=2, seed=0, stop=5, progress=False,
+                               on_frame=lambda f, r, s: seen.append((f, r)))  # fmt: skip
+    res = runs[True]
+    assert res.quality.shape == (2, 4, 4) and res.result.shape == (2, 4, 4)
+    np.testing.assert_array_equal(res.evaluations, 4 * 10 * 61 + 1)
+    np.testing.assert_array_equal(res.result, 0)
+    # partial evaluation follows the user's steps: the same search as evaluating every scored segment
+    np.testing.assert_allclose(res.poses, runs[False].poses, atol=1e-3)
+    # the root, searched by the first two steps, is tracked (the walk moves the pelvis ~35 mm a frame)
+    root = np.linalg.norm(res.poses[..., :3] - example_gt_poses[res.frames][None, :, :3], axis=-1)
+    assert np.all(root < 30.0), root
+    assert np.all(np.isfinite(res.errors(np.asarray(example_seq.ground_truth)[res.frames])))
+    # the callback saw every frame, in order, as NumPy records with a trial axis
+    assert [f for f, _ in seen] == [1, 2, 3, 4]
+    assert all(isinstance(r, FrameRecord) and isinstance(r.pose, np.ndarray) and r.pose.shape == (2, 31)
+               for _, r in seen)  # fmt: skip
+    np.testing.assert_array_equal(np.stack([r.pose for _, r in seen], 1), runs[False].poses)
+
+
+def test_apso_with_a_custom_hierarchy_needs_its_own_thresholds(example_seq, example_tracker):
+    h = Hierarchy.build(FOUR_STEPS, "placed")
+    with pytest.raises(ValueError, match="12 steps, the hierarchy has 4"):
+        Tracker(example_seq.cameras, example_tracker.dims, TrackerConfig(method="apso"), hierarchy=h)
+
+
+@pytest.mark.parametrize(
+    "steps, match",
+    [
+        ((Step("a", ("rx", "nope"), (), (1.0, 1.0)),), "unknown DOF 'nope'"),
+        ((Step("a", ("rx",), (), (1.0,)), Step("b", ("rx",), (), (1.0,))), "already searched by step 'a'"),
+        ((Step("a", ("rx", "ry"), (), (1.0,)),), "2 DOFs but 1 half-ranges"),
+        ((Step("a", ("rx",), ("tail",), (1.0,)),), "unknown segment"),
+        ((Step("a", (), (), ()),), "no DOFs"),
+        ((), "at least one step"),
+    ],
+)
+def test_bad_hierarchies_are_refused(steps, match):
+    with pytest.raises(ValueError, match=match):
+        Hierarchy.build(steps)
+
+
+def test_init_pose_with_ground_truth_calibrates_the_radii_like_the_default_path(example_seq, example_tracker):
+    """One body resolver: tracking from a given initial pose (``--init-pose``) on a sequence with ground truth
+    calibrates the radii as the default path does (here the given pose is the default path's own pose)."""
+    cfg = load_config(None, {"tracker.method": "hpso"})
+    default = cfg.tracker(example_seq, frame=0)
+    pose0 = default.pose_from_ground_truth(example_seq, 0)
+    given = cfg.tracker(example_seq, frame=0, pose=pose0)
+    assert given.calibration is not None and default.calibration is not None
+    assert given.dims == default.dims == example_tracker.dims
+    dims, cal = resolve_body(example_seq, dims=default.dims, frame=0)  # a known subject is not recalibrated
+    assert cal is None and dims == default.dims
+
+
+def test_trials_draw_from_fold_in_keys(example_seq, example_tracker):
+    import jax
+
+    tr = Tracker(example_seq.cameras, example_tracker.dims, TrackerConfig(method="hpso", n_particles=N,
+                 fitness=TINY_FIT), up=example_seq.up)  # fmt: skip
+    pose0 = tr.pose_from_ground_truth(example_seq, 0)
+    a = tr.init(pose0, 3, seed=11)
+    b = tr.init(pose0, 3, key=jax.random.key(11))
+    assert np.array_equal(jax.random.key_data(a.key), jax.random.key_data(b.key))
+    c = tr.init(pose0, 3, key=jax.random.fold_in(jax.random.key(11), 1))  # e.g. run_chunks' chunk 1
+    assert not np.array_equal(jax.random.key_data(a.key), jax.random.key_data(c.key))
