@@ -37,6 +37,8 @@ import numpy as np
 import yaml
 from jaxtyping import Array, Float, Int
 
+from .yamlio import load_yaml
+
 DOF_NAMES: tuple[str, ...] = (
     "rx", "ry", "rz",
     "alpha1", "beta1", "gamma1",
@@ -164,7 +166,6 @@ _DEFAULT_RADII = {
     "llowerleg": (52.0, 38.0), "rlowerleg": (52.0, 38.0),
     "lfoot": (38.0, 32.0), "rfoot": (38.0, 32.0),
 }  # fmt: skip
-_REFERENCE_HEIGHT = 1750.0
 
 
 class BodyError(ValueError):
@@ -212,12 +213,8 @@ class BodyDims:
     def from_yaml(cls, path: str | Path) -> "BodyDims":
         """Read ``lengths:`` and ``radii:`` (segment: [proximal, distal]); missing entries take defaults."""
         path = Path(path)
-        if not path.is_file():
-            raise BodyError(f"{path}: body file not found")
-        try:
-            data = yaml.safe_load(path.read_text()) or {}
-        except yaml.YAMLError as e:
-            raise BodyError(f"{path}: not valid YAML ({e})") from e
+        data = load_yaml(path, BodyError, "body file")
+        data = {} if data is None else data
         if not isinstance(data, dict) or set(data) - {"lengths", "radii"}:
             raise BodyError(f"{path}: expected a mapping with keys 'lengths' and/or 'radii', got {data!r:.200}")
         for key in ("lengths", "radii"):
@@ -498,23 +495,6 @@ def fk(body: Body, pose: Float[Array, " 31"]) -> tuple[Float[Array, "13 3 3"], F
     return jnp.concatenate(Rs)[_POS_IN_ORDER], jnp.concatenate(ts)[_POS_IN_ORDER]
 
 
-def _fk_chained(body: Body, pose: Float[Array, " 31"]) -> tuple[Float[Array, "13 3 3"], Float[Array, "13 3"]]:
-    """The node-by-node reference of :func:`fk` (tests compare the two)."""
-    pose = jnp.asarray(pose, dtype=jnp.float32)
-    local = _local_rotations(pose)
-    Rw: list = [None] * len(NODES)
-    tw: list = [None] * len(NODES)
-    for k, node in enumerate(NODES):
-        if node.parent < 0:
-            Rw[k] = body.base @ body.rest[k] @ local[k]
-            tw[k] = pose[0:3] + body.base @ body.offsets[k]
-        else:
-            p = node.parent
-            Rw[k] = Rw[p] @ body.rest[k] @ local[k]
-            tw[k] = tw[p] + Rw[p] @ body.offsets[k]
-    return jnp.stack(Rw), jnp.stack(tw)
-
-
 def to_world(R: Float[Array, "13 3 3"], t: Float[Array, "13 3"], node: Int[Array, " P"], local: Float[Array, "P 3"]):
     """Points given in node frames -> world (mm)."""
     return jnp.einsum("pij,pj->pi", R[node], local) + t[node]
@@ -556,10 +536,6 @@ def pose_to_dict(pose) -> dict[str, float]:
     if p.shape != (N_DOF,):
         raise ValueError(f"a pose has shape (31,), got {p.shape}")
     return {n: float(p[i]) for i, n in enumerate(DOF_NAMES)}
-
-
-def dof_indices(names) -> np.ndarray:
-    return np.asarray([DOF_INDEX[n] for n in names], dtype=np.int32)
 
 
 batch_joint_positions = jax.jit(jax.vmap(joint_positions, in_axes=(None, 0)))

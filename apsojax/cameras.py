@@ -23,6 +23,8 @@ import numpy as np
 import yaml
 from jaxtyping import Array, ArrayLike, Bool, Float
 
+from .yamlio import parse_yaml, read_text
+
 __all__ = [
     "FOV_MARGIN",
     "INVALID_UV",
@@ -315,12 +317,6 @@ def to_camera(cams: Cameras, X: Float[ArrayLike, "*batch P 3"]) -> Float[Array, 
     return jnp.stack(rows, axis=-1)
 
 
-def _params(cams: Cameras) -> tuple[Array, ...]:
-    """K and dist entries shaped (C, 1) to broadcast against (..., C, P)."""
-    K, d = cams.K, cams.dist
-    return tuple(a[:, None] for a in (K[:, 0, 0], K[:, 0, 1], K[:, 0, 2], K[:, 1, 1], K[:, 1, 2], *d.T))
-
-
 def distort(cams: Cameras, xn: Float[ArrayLike, "*batch C P 2"]) -> Float[Array, "*batch C P 2"]:
     """Normalized undistorted coordinates `(x/z, y/z)` to pixels: OpenCV distortion, then K.
 
@@ -340,7 +336,7 @@ def distort(cams: Cameras, xn: Float[ArrayLike, "*batch C P 2"]) -> Float[Array,
 def distort_xy(cams: Cameras, x: Float[Array, "*batch C ..."], y: Float[Array, "*batch C ..."]):
     """`distort` on separate coordinate arrays with the camera axis first, `(C, ...)` → `(u, v)`.
 
-    The fitness kernel keeps x and y apart: a trailing axis of size 2 wastes most of a CPU's vector lanes.
+    x and y are kept apart: a trailing axis of size 2 wastes most of a CPU's vector lanes.
     """
     K, d = cams.K, cams.dist
     shape = (cams.n,) + (1,) * (x.ndim - 1)
@@ -468,15 +464,6 @@ def _read_filestorage(path: Path) -> dict[str, Any]:
         raise CalibrationError(f"{path}: could not parse as OpenCV FileStorage ({cause})") from e
 
 
-def _read_yaml(path: Path, text: str) -> Any:
-    try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        mark, problem = getattr(e, "problem_mark", None), getattr(e, "problem", None)
-        where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
-        raise CalibrationError(f"{path}: could not parse as YAML{where}: {problem or e}") from e
-
-
 def _camera_entries(path: Path, data: Any, filestorage: bool) -> dict[str, Mapping[str, Any]]:
     """Camera name -> raw entry, in file order, for both the per-camera and single-camera layouts."""
     if not isinstance(data, Mapping) or not data:
@@ -535,16 +522,9 @@ def load_calibration(path: str | Path, names: Sequence[str] | None = None) -> Ca
     Raises `CalibrationError` naming the file and the problem.
     """
     path = Path(path)
-    if not path.exists():
-        raise CalibrationError(f"{path}: calibration file not found")
-    if not path.is_file():
-        raise CalibrationError(f"{path}: not a file")
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except (OSError, UnicodeDecodeError) as e:
-        raise CalibrationError(f"{path}: could not read as text: {e}") from e
+    text = read_text(path, CalibrationError, "calibration file")
     fs = _is_filestorage(text)
-    entries = _camera_entries(path, _read_filestorage(path) if fs else _read_yaml(path, text), fs)
+    entries = _camera_entries(path, _read_filestorage(path) if fs else parse_yaml(text, path, CalibrationError), fs)
 
     if names is None:
         names = list(entries)

@@ -15,26 +15,37 @@ one (Ivekovic et al. 2010, §3 and §7: 10 particles, c1 = c2 = 2, A = 2, Δα =
 w0/w1/w2 = 0.5/1.2/2.0). `apsojax/configs/default.yaml` lists every key with its meaning.
 A bad section, key or value raises :class:`ConfigError` with one line naming the file, the key path and what
 is allowed. Relative paths in a file are relative to that file's folder.
+
+The schema is derived from the typed dataclasses each section builds (:data:`SECTION_TYPES`): a key per
+field, its default the field's default, its allowed values from the annotation (``Literal[...]``: those
+values; ``bool``, ``int``, ``float``) and the field's metadata: ``{"ge": x}`` / ``{"gt": x}`` lower bound,
+``{"le": x}`` upper bound, ``{"inf": True}`` (a float that may be ``.inf``, or null for it) and
+``{"path": True}`` (a ``str | None`` file path, relative to the file that names it). A field of any other
+type is an error at import, so a new setting cannot be added without saying what it accepts.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import difflib
+import inspect
 import math
+import typing
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import yaml
 
+from . import adaptive
 from .fitness import FitnessConfig
 from .observe import ObserveConfig
-from .pso import DEFAULT_DELTA_ALPHA
-from .track import TrackerConfig
+from .pso import PSOParams
+from .track import TrackerConfig, TrackerParams
+from .yamlio import load_yaml
 
 __all__ = ["ConfigError", "RunConfig", "PSOSettings", "APSOSettings", "HPSOSettings", "load_config",
-           "dump_config", "DEFAULT_CONFIG", "SECTIONS"]  # fmt: skip
+           "dump_config", "DEFAULT_CONFIG", "SECTIONS", "SECTION_TYPES", "SCHEMA", "METHODS"]  # fmt: skip
 
 DEFAULT_CONFIG = Path(__file__).parent / "configs" / "default.yaml"
 """The bundled, commented configuration (every key at its default)."""
@@ -46,41 +57,59 @@ class ConfigError(ValueError):
 
 # --------------------------------------------------------------------------------------------------- settings
 
+_PSO = {f.name: f.default for f in dataclasses.fields(PSOParams)}  # the swarm's own defaults (§3, §7)
+_CREATE = {k: p.default for k, p in inspect.signature(TrackerParams.create).parameters.items()
+           if p.default is not p.empty}  # the tracker's own defaults (a KeyError below if one goes)
+
+
+def _setting(default, **metadata):
+    return dataclasses.field(default=default, metadata=metadata)
+
 
 @dataclasses.dataclass(frozen=True)
 class PSOSettings:
-    """Swarm coefficients (§3, eq. 1 and 2); see :class:`apsojax.pso.PSOParams`."""
+    """Swarm coefficients (§3, eq. 1 and 2); defaults from :class:`apsojax.pso.PSOParams`."""
 
-    c1: float = 2.0
-    c2: float = 2.0
-    delta_alpha: float = DEFAULT_DELTA_ALPHA
-    inertia_stop: float = 0.1
-    vmax_fraction: float = math.inf
+    c1: float = _setting(_PSO["c1"], ge=0)
+    c2: float = _setting(_PSO["c2"], ge=0)
+    delta_alpha: float = _setting(_PSO["delta_alpha"], gt=0)
+    inertia_stop: float = _setting(_PSO["inertia_stop"], gt=0)
+    vmax_fraction: float = _setting(_PSO["vmax_fraction"], gt=0, inf=True)
 
-    def params(self):
-        from .pso import PSOParams
-
-        return PSOParams(c1=self.c1, c2=self.c2, delta_alpha=self.delta_alpha, inertia_stop=self.inertia_stop,
-                         vmax_fraction=self.vmax_fraction)  # fmt: skip
+    def params(self) -> PSOParams:
+        return PSOParams(**dataclasses.asdict(self))
 
 
 @dataclasses.dataclass(frozen=True)
 class APSOSettings:
-    """APSO's starting inertias (§6, §7) and the path of its τ0/τ1 file (None: the bundled default)."""
+    """APSO's starting inertias (§6, §7: :data:`apsojax.adaptive.W0` ...) and the path of its τ0/τ1 file
+    (None: the bundled default)."""
 
-    w0: float = 0.5
-    w1: float = 1.2
-    w2: float = 2.0
-    thresholds: str | None = None
+    w0: float = _setting(adaptive.W0, gt=0)
+    w1: float = _setting(adaptive.W1, gt=0)
+    w2: float = _setting(adaptive.W2, gt=0)
+    thresholds: str | None = _setting(None, path=True)
 
 
 @dataclasses.dataclass(frozen=True)
 class HPSOSettings:
-    """HPSO's (and the flat PSO baseline's) starting inertia A (§5, §7) and a search-range multiplier."""
+    """HPSO's (and the flat PSO baseline's) starting inertia A (§5, §7), a search-range multiplier and the
+    search bounds' reach; defaults from :meth:`apsojax.track.TrackerParams.create`."""
 
-    inertia: float = 2.0
-    range_scale: float = 1.0
-    bound_factor: float = 2.0
+    inertia: float = _setting(_CREATE["hpso_inertia"], gt=0)
+    range_scale: float = _setting(_CREATE["range_scale"], gt=0)
+    bound_factor: float = _setting(_CREATE["bound_factor"], gt=0, inf=True)
+
+
+SECTION_TYPES: dict[str, type] = {
+    "tracker": TrackerConfig,
+    "fitness": FitnessConfig,
+    "pso": PSOSettings,
+    "apso": APSOSettings,
+    "hpso": HPSOSettings,
+    "observe": ObserveConfig,
+}
+"""The dataclass each section's keys are the fields of (`tracker` without its nested `fitness`)."""
 
 
 # ------------------------------------------------------------------------------------------------------ schema
@@ -89,35 +118,52 @@ class HPSOSettings:
 @dataclasses.dataclass(frozen=True)
 class _Key:
     kind: str  # "choice" | "int" | "float" | "bool" | "path"
-    choices: tuple[str, ...] = ()
-    minimum: float | None = None
-    positive: bool = False  # strictly greater than `minimum` (or 0)
-    maximum: float | None = None
+    choices: tuple = ()
+    lo: float | None = None
+    lo_open: bool = False  # strictly greater than `lo`
+    hi: float | None = None
     allow_inf: bool = False
+
+    @classmethod
+    def of(cls, owner: type, f: dataclasses.Field, hint) -> "_Key":
+        """The key of field ``f`` of ``owner``, from its annotation ``hint`` and its metadata."""
+        m = dict(f.metadata)
+        if typing.get_origin(hint) is Literal:
+            return cls("choice", typing.get_args(hint))
+        if hint is bool:
+            return cls("bool")
+        if hint in (int, float):
+            unknown = set(m) - {"ge", "gt", "le", "inf"}
+            if unknown or ("ge" in m and "gt" in m):
+                raise TypeError(f"{owner.__name__}.{f.name}: bad schema metadata {m}")
+            lo = m.get("gt", m.get("ge"))
+            return cls(hint.__name__, lo=lo, lo_open="gt" in m, hi=m.get("le"), allow_inf=bool(m.get("inf")))
+        if m.get("path") and hint == (str | None):
+            return cls("path")
+        raise TypeError(f"{owner.__name__}.{f.name}: no configuration schema for {hint!r} (see apsojax.config)")
 
     def allowed(self) -> str:
         if self.kind == "choice":
-            return "one of " + ", ".join(self.choices)
+            return "one of " + ", ".join(map(str, self.choices))
         if self.kind == "bool":
             return "true or false"
         if self.kind == "path":
             return "a file path or null"
         what = "an integer" if self.kind == "int" else "a number"
-        lo = self.minimum if self.minimum is not None else (0 if self.positive else None)
         parts = []
-        if lo is not None:
-            parts.append(f"{'>' if self.positive else '>='} {lo:g}")
-        if self.maximum is not None:
-            parts.append(f"<= {self.maximum:g}")
+        if self.lo is not None:
+            parts.append(f"{'>' if self.lo_open else '>='} {self.lo:g}")
+        if self.hi is not None:
+            parts.append(f"<= {self.hi:g}")
         if self.allow_inf:
             parts.append(".inf or null for none")
         return what + (" " + ", ".join(parts) if parts else "")
 
     def check(self, value: Any) -> Any:
         """The normalised value, or raise ValueError with what is allowed."""
-        bad = ValueError(f"must be {self.allowed()}, got {value!r}")
+        bad = ValueError(f"must be {self.allowed()}, got {value!r:.80}")
         if self.kind == "choice":
-            if not isinstance(value, str) or value not in self.choices:
+            if not any(value == c and type(value) is type(c) for c in self.choices):
                 raise bad
             return value
         if self.kind == "bool":
@@ -147,86 +193,25 @@ class _Key:
             x = float(value)
             if math.isnan(x) or (math.isinf(x) and not (self.allow_inf and x > 0)):
                 raise bad
-        lo = self.minimum if self.minimum is not None else (0 if self.positive else None)
-        if lo is not None and (x < lo or (self.positive and x == lo)):
+        if self.lo is not None and (x < self.lo or (self.lo_open and x == self.lo)):
             raise bad
-        if self.maximum is not None and x > self.maximum:
+        if self.hi is not None and x > self.hi:
             raise bad
         return x
 
 
-_N_SEGMENTS = 18  # the body's cones; every cone gets at least one surface sample (fitness.make_model)
+def _schema(cls: type) -> dict[str, _Key]:
+    """One :class:`_Key` per field of the dataclass ``cls`` (nested dataclass fields are sections of their own)."""
+    hints = typing.get_type_hints(cls)
+    return {f.name: _Key.of(cls, f, hints[f.name]) for f in dataclasses.fields(cls)
+            if not dataclasses.is_dataclass(hints[f.name])}  # fmt: skip
 
 
-def _observe_schema() -> dict[str, _Key]:
-    special = {
-        "exposure_stride": _Key("int", minimum=1),
-        "exposure_iterations": _Key("int", minimum=1),
-        "max_gain": _Key("float", minimum=1.0),
-        "contrast_fraction": _Key("float", minimum=0.0, maximum=1.0),
-        "shadow_lo": _Key("float", minimum=0.0, positive=True, maximum=1.0),
-        "shadow_hi": _Key("float", minimum=0.0, positive=True, maximum=1.0),
-    }
-    out = {}
-    for f in dataclasses.fields(ObserveConfig):
-        kind = {"bool": "bool", "int": "int", "float": "float"}[f.type if isinstance(f.type, str) else f.type.__name__]
-        out[f.name] = special.get(f.name, _Key(kind, minimum=0))
-    return out
-
-
-SCHEMA: dict[str, dict[str, _Key]] = {
-    "tracker": {
-        "method": _Key("choice", ("apso", "hpso", "pso")),
-        "n_particles": _Key("int", minimum=2),
-        "flat_particles": _Key("int", minimum=2),
-        "scoring": _Key("choice", ("placed", "whole")),
-        "predict": _Key("choice", ("none", "velocity")),
-        "max_iterations": _Key("int", minimum=1),
-        "partial": _Key("bool"),
-    },
-    "fitness": {
-        "silhouette": _Key("choice", ("symmetric", "paper")),
-        "sampler": _Key("choice", ("2d", "3d")),
-        "surface_points": _Key("int", minimum=_N_SEGMENTS),
-        "edge_points": _Key("int", minimum=1),
-        "coverage_points": _Key("int", minimum=1),
-    },
-    "pso": {
-        "c1": _Key("float", minimum=0),
-        "c2": _Key("float", minimum=0),
-        "delta_alpha": _Key("float", positive=True),
-        "inertia_stop": _Key("float", positive=True),
-        "vmax_fraction": _Key("float", positive=True, allow_inf=True),
-    },
-    "apso": {
-        "w0": _Key("float", positive=True),
-        "w1": _Key("float", positive=True),
-        "w2": _Key("float", positive=True),
-        "thresholds": _Key("path"),
-    },
-    "hpso": {
-        "inertia": _Key("float", positive=True),
-        "range_scale": _Key("float", positive=True),
-        "bound_factor": _Key("float", positive=True, allow_inf=True),
-    },
-    "observe": _observe_schema(),
-}
+SCHEMA: dict[str, dict[str, _Key]] = {name: _schema(cls) for name, cls in SECTION_TYPES.items()}
 TOP_LEVEL_KEYS = {"body": _Key("path")}
 SECTIONS = tuple(SCHEMA)
-
-
-def _defaults() -> dict[str, Any]:
-    tc, fc = TrackerConfig(), FitnessConfig()
-    d: dict[str, Any] = {
-        "tracker": {k: getattr(tc, k) for k in SCHEMA["tracker"]},
-        "fitness": {k: getattr(fc, k) for k in SCHEMA["fitness"]},
-        "pso": dataclasses.asdict(PSOSettings()),
-        "apso": dataclasses.asdict(APSOSettings()),
-        "hpso": dataclasses.asdict(HPSOSettings()),
-        "observe": dataclasses.asdict(ObserveConfig()),
-        "body": None,
-    }
-    return d
+METHODS: tuple[str, ...] = SCHEMA["tracker"]["method"].choices
+"""The tracking methods (`TrackerConfig.method`'s Literal): for command-line choices."""
 
 
 def _closest(word: str, options, prefix: str = "") -> str:
@@ -264,52 +249,40 @@ class RunConfig:
     def fitness(self) -> FitnessConfig:
         return self.tracking.fitness
 
+    def sections(self) -> dict[str, Any]:
+        """Each section's dataclass instance (the schema's keys are its fields, see :data:`SECTION_TYPES`)."""
+        return {"tracker": self.tracking, "fitness": self.tracking.fitness, "pso": self.pso, "apso": self.apso,
+                "hpso": self.hpso, "observe": self.observe}  # fmt: skip
+
     def to_dict(self) -> dict[str, Any]:
         """The nested mapping `load_config` reads (every key, paths absolute)."""
-        t = self.tracking
-        return {
-            "tracker": {k: getattr(t, k) for k in SCHEMA["tracker"]},
-            "fitness": {k: getattr(t.fitness, k) for k in SCHEMA["fitness"]},
-            "pso": dataclasses.asdict(self.pso),
-            "apso": dataclasses.asdict(self.apso),
-            "hpso": dataclasses.asdict(self.hpso),
-            "observe": dataclasses.asdict(self.observe),
-            "body": self.body,
-        }
+        out: dict[str, Any] = {n: {k: getattr(obj, k) for k in SCHEMA[n]} for n, obj in self.sections().items()}
+        return out | {"body": self.body}
 
     def replace(self, overrides: Mapping[str, Any]) -> "RunConfig":
         """A copy with `overrides` (nested ``{"tracker": {"method": "hpso"}}`` or dotted ``{"tracker.method":
         "hpso"}``) applied and checked."""
         return _build(self.to_dict(), None, overrides, self.source)
 
-    def thresholds(self):
+    def thresholds(self) -> adaptive.Thresholds:
         """APSO's τ0/τ1: the `apso.thresholds` file, or the bundled ones for this fitness and scoring."""
-        from .adaptive import Thresholds, default_thresholds
-
         if self.apso.thresholds is not None:
-            return Thresholds.from_yaml(self.apso.thresholds)
-        return default_thresholds(self.fitness.silhouette, self.tracking.scoring)
+            return adaptive.Thresholds.from_yaml(self.apso.thresholds)
+        return adaptive.default_thresholds(self.fitness.silhouette, self.tracking.scoring)
 
-    def body_dims(self, seq=None, frame: int = 0):
-        """The `body` file's dimensions, or an estimate from ``seq``'s ground truth at ``frame``."""
-        import numpy as np
-
+    def body_dims(self):
+        """The `body` file's dimensions (a known subject), or None: estimate them from the sequence."""
         from .body import BodyDims
 
-        if self.body is not None:
-            return BodyDims.from_yaml(self.body)
-        if seq is None or seq.ground_truth is None:
-            where = f"{seq.path}: " if seq is not None else ""
-            raise ValueError(f"{where}no ground truth to estimate the body from; set `body:` in the config to a "
-                             "BodyDims YAML")  # fmt: skip
-        return BodyDims.from_joints(np.asarray(seq.ground_truth[frame]))
+        return None if self.body is None else BodyDims.from_yaml(self.body)
 
-    def params(self, n_steps: int):
-        """The :class:`apsojax.track.TrackerParams` of this configuration for a hierarchy of ``n_steps``."""
-        from .track import TrackerParams
-
+    def params(self, n_steps: int, thresholds: adaptive.Thresholds | None = None) -> TrackerParams:
+        """The :class:`apsojax.track.TrackerParams` of this configuration for a hierarchy of ``n_steps`` (the one
+        mapping from configuration to parameters); ``thresholds`` overrides APSO's τ0/τ1."""
+        if self.method == "apso" and thresholds is None:
+            thresholds = self.thresholds()
         return TrackerParams.create(
-            self.thresholds() if self.method == "apso" else None,
+            thresholds if self.method == "apso" else None,
             n_steps,
             levels=(self.apso.w0, self.apso.w1, self.apso.w2),
             hpso_inertia=self.hpso.inertia,
@@ -318,35 +291,24 @@ class RunConfig:
             pso_params=self.pso.params(),
         )
 
-    def tracker(self, seq, *, frame: int = 0, dims=None):
-        """A :class:`apsojax.track.Tracker` for ``seq``; the body from ``dims`` (a `BodyDims`), else from
-        `body`, else estimated from the ground truth at ``frame`` and its radii calibrated to that frame's
-        images (:meth:`apsojax.track.Tracker.for_sequence`). ``tracker.dims`` is what it tracks with."""
-        from .track import Tracker
+    def tracker(self, seq, *, frame: int = 0, pose=None, dims=None, hierarchy=None):
+        """A :class:`apsojax.driver.Tracker` for ``seq``: the body from ``dims`` (a `BodyDims`), else the `body`
+        file, else estimated from the ground truth at ``frame`` with its radii calibrated to that frame's images
+        at ``pose`` (default: the ground truth's IK) — :func:`apsojax.calibrate.resolve_body` decides.
+        ``tracker.dims`` is what it tracks with."""
+        from .driver import Tracker
 
-        if dims is None and self.body is not None:
-            dims = self.body_dims(seq, frame)
-        if dims is None and (seq is None or seq.ground_truth is None):
-            self.body_dims(seq, frame)  # raises the clear error
-        params = self.params(self.tracking.hierarchy().n_steps)
-        return Tracker.for_sequence(seq, self.tracking, dims=dims, frame=frame, observe_config=self.observe,
-                                    params=params)  # fmt: skip
+        dims = self.body_dims() if dims is None else dims
+        h = self.tracking.hierarchy() if hierarchy is None else hierarchy
+        return Tracker.for_sequence(seq, self.tracking, dims=dims, frame=frame, pose=pose, hierarchy=h,
+                                    observe_config=self.observe, params=self.params(h.n_steps))  # fmt: skip
 
 
 # ----------------------------------------------------------------------------------------------------- loading
 
 
 def _read_file(path: Path) -> dict[str, Any]:
-    if not path.is_file():
-        raise ConfigError(f"{path}: configuration file not found")
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8-sig"))
-    except (OSError, UnicodeDecodeError) as e:
-        raise ConfigError(f"{path}: could not read: {e}") from e
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
-        raise ConfigError(f"{path}: not valid YAML{where}: {getattr(e, 'problem', None) or e}") from e
+    data = load_yaml(path, ConfigError, "configuration file")
     if data is None:
         return {}
     if not isinstance(data, dict):
@@ -446,11 +408,9 @@ def _build(data: dict[str, Any], file_data: Mapping | None, overrides: Mapping |
                           f"{o['shadow_lo']:g} > {o['shadow_hi']:g}")  # fmt: skip
     # files named by the configuration: checked now, so a run does not fail after its first frames
     if a["thresholds"] is not None:
-        from .adaptive import ThresholdError, Thresholds
-
         try:
-            Thresholds.from_yaml(a["thresholds"])
-        except ThresholdError as e:
+            adaptive.Thresholds.from_yaml(a["thresholds"])
+        except adaptive.ThresholdError as e:
             raise ConfigError(f"{where('apso.thresholds')}: apso.thresholds: {e}") from None
     if merged["body"] is not None:
         from .body import BodyDims, BodyError
@@ -486,7 +446,7 @@ def load_config(path: str | Path | None = None, overrides: Mapping[str, Any] | N
         path = Path(path).expanduser()
         file_data = _read_file(path)
         source, base = str(path), path.resolve().parent
-    return _build(_defaults(), file_data, overrides, source, base)
+    return _build(RunConfig().to_dict(), file_data, overrides, source, base)
 
 
 def dump_config(config: RunConfig) -> str:

@@ -14,11 +14,11 @@ thresholds and the overlap reports of Table 4 use it).
 # its area, so the sampling is even and deterministic. The outline of a cone in a view is
 # found the way PARSEC bodytrack does it: project the two axis ends, step sideways by the projected radius
 # (r / depth in normalised coordinates) perpendicular to the projected axis, and sample the two lines in
-# normalised (undistorted) coordinates, where a 3D line stays straight, before applying lens distortion.
+# normalised (undistorted) coordinates, where a 3D line stays straight; the pinhole K then gives pixels.
 # NOTE: points behind a camera, too close to it, or off the image read 0 from the maps: a full mismatch
 # (error 1), finite by construction, never NaN.
 # NOTE: the observation maps the kernel reads are distortion-free (resampled once per frame on the host,
-# `apsojax.track.undistort_maps`), so samples are placed and read with the pinhole K alone.
+# `apsojax.observe.undistort_maps`), so samples are placed and read with the pinhole K alone.
 """
 
 from __future__ import annotations
@@ -55,9 +55,9 @@ class FitnessConfig:
 
     silhouette: Literal["symmetric", "paper"] = "symmetric"
     sampler: Literal["2d", "3d"] = "2d"
-    surface_points: int = 1000
-    edge_points: int = 1000
-    coverage_points: int = 128
+    surface_points: int = dataclasses.field(default=1000, metadata={"ge": len(SEGMENT_NAMES)})  # one per cone
+    edge_points: int = dataclasses.field(default=1000, metadata={"ge": 1})
+    coverage_points: int = dataclasses.field(default=128, metadata={"ge": 1})
 
     def __post_init__(self):
         if self.silhouette not in ("symmetric", "paper"):
@@ -168,7 +168,7 @@ def _lookup(maps: UInt8[Array, "C H W"], u, v, ok) -> Float[Array, "C ..."]:
 def _sample(cams: Cameras, maps, qx, qy, ok):
     """Read ``maps`` at normalised points ``(qx, qy)`` of shape (C, ...) through the pinhole ``K``.
 
-    The maps are distortion-free (see `apsojax.track.undistort_maps`), so a sample costs two multiply-adds
+    The maps are distortion-free (see `apsojax.observe.undistort_maps`), so a sample costs two multiply-adds
     and a read, and no lens-distortion fold can bring a far-off point back into the image.
     """
     K = cams.K

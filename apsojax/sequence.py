@@ -31,6 +31,7 @@ import numpy as np
 import yaml
 
 from .cameras import CalibrationError, Cameras, load_calibration, save_calibration
+from .yamlio import load_yaml
 
 __all__ = [
     "JOINT_NAMES",
@@ -220,15 +221,7 @@ class Sequence:
             raise SequenceError(f"{path}: sequence folder not found")
         if not meta_file.is_file():
             raise SequenceError(f"{meta_file}: file not found (every sequence folder needs one)")
-        try:
-            data = yaml.safe_load(meta_file.read_text(encoding="utf-8-sig"))
-        except (OSError, UnicodeDecodeError) as e:
-            raise SequenceError(f"{meta_file}: could not read: {e}") from e
-        except yaml.YAMLError as e:
-            mark = getattr(e, "problem_mark", None)
-            where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
-            raise SequenceError(f"{meta_file}: could not parse as YAML{where}: {getattr(e, 'problem', e)}") from e
-        meta = _check_metadata(meta_file, data)
+        meta = _check_metadata(meta_file, load_yaml(meta_file, SequenceError))
         self.name: str = meta["name"]
         self.fps: float = meta["fps"]
         self.n_frames: int = meta["frames"]

@@ -349,13 +349,14 @@ def test_level_batched_fk_equals_the_node_by_node_chain():
     import jax
     import jax.numpy as jnp
 
-    from apsojax.body import Body, _fk_chained, fk
+    from apsojax.body import Body, fk
+    from helpers import fk_chained
 
     body = Body.create()
-    u = jax.random.uniform(jax.random.PRNGKey(1), (64, 31))
+    u = jax.random.uniform(jax.random.key(1), (64, 31))
     poses = body.lower + u * (jnp.clip(body.upper, -3000, 3000) - jnp.clip(body.lower, -3000, 3000))
     poses = jnp.where(jnp.arange(31) < 3, jnp.clip(poses, -3000, 3000), poses)
     R1, t1 = jax.vmap(fk, (None, 0))(body, poses)
-    R2, t2 = jax.vmap(_fk_chained, (None, 0))(body, poses)
+    R2, t2 = jax.vmap(fk_chained, (None, 0))(body, poses)
     np.testing.assert_allclose(np.asarray(R1), np.asarray(R2), atol=1e-5)
     np.testing.assert_allclose(np.asarray(t1), np.asarray(t2), atol=2e-3)

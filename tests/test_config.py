@@ -2,18 +2,31 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import re
+import typing
+from typing import Literal
 
-import jax
 import numpy as np
 import pytest
 import yaml
 
-from apsojax import pso
+from apsojax import adaptive, pso
 from apsojax.adaptive import default_thresholds
-from apsojax.body import BodyDims
-from apsojax.config import DEFAULT_CONFIG, SCHEMA, ConfigError, RunConfig, dump_config, load_config
-from apsojax.track import TrackerParams
+from apsojax.body import SEGMENT_NAMES, BodyDims
+from apsojax.config import (
+    DEFAULT_CONFIG,
+    METHODS,
+    SCHEMA,
+    SECTION_TYPES,
+    ConfigError,
+    RunConfig,
+    _schema,
+    dump_config,
+    load_config,
+)
+from apsojax.track import TrackerConfig
 
 
 def _write(tmp_path, text: str, name: str = "run.yaml"):
@@ -36,19 +49,74 @@ def test_defaults_are_the_papers_values():
     assert cfg.apso.thresholds is None and cfg.body is None
 
 
-def test_default_params_equal_the_trackers_own_defaults():
-    ours = load_config().params(12)
-    theirs = TrackerParams.create(default_thresholds("symmetric", "placed"), 12)
-    for a, b in zip(jax.tree_util.tree_leaves(ours), jax.tree_util.tree_leaves(theirs)):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6)
+def test_params_is_the_one_mapping_to_tracker_params(tmp_path):
+    th = default_thresholds("paper", "whole")
+    cfg = RunConfig(tracking=TrackerConfig(scoring="whole"))  # as the Tracker builds it: other sections default
+    p = cfg.params(12)
+    np.testing.assert_allclose(np.asarray(p.levels), [adaptive.W0, adaptive.W1, adaptive.W2])
+    np.testing.assert_allclose(np.asarray(p.tau1), default_thresholds("symmetric", "whole").tau1, rtol=1e-6)
+    assert float(p.hpso_inertia) == 2.0 and float(p.bound_factor) == 2.0 and float(p.pso.c1) == 2.0
+    np.testing.assert_allclose(np.asarray(cfg.params(12, thresholds=th).tau0), th.tau0, rtol=1e-6)  # given wins
+    hp = load_config(None, {"tracker.method": "hpso", "hpso.inertia": 1.5, "pso.c2": 1.0}).params(12, thresholds=th)
+    assert np.all(np.isneginf(np.asarray(hp.tau0))) and float(hp.hpso_inertia) == 1.5 and float(hp.pso.c2) == 1.0
 
 
-def test_bundled_default_yaml_lists_every_key_at_its_default():
+def test_schema_is_derived_from_the_typed_configuration():
+    for name, cls in SECTION_TYPES.items():
+        hints = typing.get_type_hints(cls)
+        for f in dataclasses.fields(cls):
+            if name == "tracker" and f.name == "fitness":
+                assert f.name not in SCHEMA[name]  # its own section
+                continue
+            key, hint = SCHEMA[name][f.name], hints[f.name]
+            if typing.get_origin(hint) is Literal:
+                assert key.choices == typing.get_args(hint)
+            assert RunConfig().to_dict()[name][f.name] == f.default  # defaults: the dataclasses' own
+    assert METHODS == typing.get_args(typing.get_type_hints(TrackerConfig)["method"])
+    assert SCHEMA["fitness"]["surface_points"].lo == len(SEGMENT_NAMES)  # one sample per cone
+    assert (RunConfig().apso.w0, RunConfig().apso.w1, RunConfig().apso.w2) == (adaptive.W0, adaptive.W1, adaptive.W2)
+
+
+def test_a_new_setting_is_checked_by_its_annotation_and_metadata():
+    @dataclasses.dataclass(frozen=True)
+    class Toy:
+        mode: Literal["a", "b", "new"] = "a"
+        count: int = dataclasses.field(default=3, metadata={"ge": 2})
+        rate: float = dataclasses.field(default=0.5, metadata={"gt": 0, "le": 1})
+        reach: float = dataclasses.field(default=math.inf, metadata={"gt": 0, "inf": True})
+
+    s = _schema(Toy)
+    assert s["mode"].check("new") == "new"
+    with pytest.raises(ValueError, match=r"must be one of a, b, new, got 'c'"):
+        s["mode"].check("c")
+    with pytest.raises(ValueError, match=r"must be an integer >= 2, got 1"):
+        s["count"].check(1)
+    with pytest.raises(ValueError, match=r"must be a number > 0, <= 1, got 0"):
+        s["rate"].check(0)
+    assert math.isinf(s["reach"].check(None)) and s["reach"].check(3) == 3.0
+
+    @dataclasses.dataclass(frozen=True)
+    class Untyped:
+        names: list = dataclasses.field(default_factory=list)
+
+    with pytest.raises(TypeError, match=r"Untyped.names: no configuration schema"):
+        _schema(Untyped)
+    with pytest.raises(TypeError, match=r"Bad.n: bad schema metadata"):
+        _schema(dataclasses.make_dataclass("Bad", [("n", int, dataclasses.field(default=1, metadata={"min": 1}))]))
+
+
+def test_bundled_default_yaml_lists_every_key_at_its_default_and_every_choice():
     assert load_config(DEFAULT_CONFIG) == load_config()
     data = yaml.safe_load(DEFAULT_CONFIG.read_text())
     for section, keys in SCHEMA.items():
         assert set(data[section]) == set(keys), section
     assert "body" in data
+    text = DEFAULT_CONFIG.read_text()
+    for section, keys in SCHEMA.items():
+        for key, spec in keys.items():
+            if spec.kind == "choice":  # the comment on the key's line documents each allowed value
+                comment = re.search(rf"^  {key}: \S+ +#(.*)$", text, re.MULTILINE)[1]
+                assert all(re.search(rf"\b{c}\b", comment) for c in spec.choices), (section, key)
 
 
 def test_dump_load_round_trip(tmp_path):
@@ -130,6 +198,34 @@ def test_bad_values_raise_one_line_naming_file_and_key(tmp_path, text, key):
         load_config(path)
     msg = str(e.value)
     assert str(path) in msg and key in msg and "\n" not in msg
+
+
+def test_bad_choice_names_file_key_and_the_allowed_values(tmp_path):
+    path = _write(tmp_path, "tracker:\n  method: apsoo\n")
+    with pytest.raises(ConfigError) as e:
+        load_config(path)
+    assert str(e.value) == f"{path}: tracker.method: must be one of {', '.join(METHODS)}, got 'apsoo'"
+
+
+@pytest.mark.parametrize(
+    "text, key, lines",
+    [
+        ("tracker:\n  method: hpso\n  method: apso\n", "'method'", (3, 2)),
+        ("tracker: {method: hpso}\npso: {c1: 1}\ntracker: {n_particles: 4}\n", "'tracker'", (3, 1)),
+    ],
+)
+def test_duplicate_keys_are_refused(tmp_path, text, key, lines):
+    path = _write(tmp_path, text)
+    with pytest.raises(ConfigError) as e:
+        load_config(path)
+    assert str(e.value).startswith(f"{path}: duplicate key {key} at line {lines[0]} (first at line {lines[1]})")
+
+
+def test_duplicate_key_in_a_named_body_file(tmp_path):
+    body = tmp_path / "me.yaml"
+    body.write_text("lengths:\n  torso: 500\n  torso: 520\n")
+    with pytest.raises(ConfigError, match=rf"body: {re.escape(str(body))}: duplicate key 'torso' at line 3"):
+        load_config(_write(tmp_path, "body: me.yaml\n"))
 
 
 def test_bad_overrides_and_bad_files(tmp_path):

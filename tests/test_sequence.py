@@ -123,7 +123,7 @@ def test_missing_sequence_yaml(example_path: Path, tmp_path: Path):
 def test_bad_yaml(example_path: Path, tmp_path: Path):
     root = make_copy(example_path, tmp_path)
     (root / "sequence.yaml").write_text("name: [unclosed\nfps: 30\n")
-    with pytest.raises(SequenceError, match=r"sequence\.yaml: could not parse as YAML \(line"):
+    with pytest.raises(SequenceError, match=r"sequence\.yaml: not valid YAML \(line"):
         load_sequence(root)
     (root / "sequence.yaml").write_text("- just\n- a list\n")
     with pytest.raises(SequenceError, match=r"sequence\.yaml: expected a mapping"):

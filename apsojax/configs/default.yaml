@@ -6,7 +6,7 @@
 # Use it with `apsojax track SEQ --config my.yaml` (also demo, thresholds, compare).
 # "Paper" below is Ivekovic, John & Trucco (2010), "Markerless multi-view articulated pose estimation using
 # adaptive hierarchical PSO"; values marked "ours" are choices the paper leaves open.
-# Relative paths are relative to the folder of the file they are written in.
+# Relative paths are relative to the folder of the file they are written in. A key given twice is an error.
 
 tracker:                      # static choices: changing one recompiles the frame program
   method: apso                # apso (adaptive, §6) | hpso (12-step hierarchy at A = 2, §5) | pso (flat 31-D search)
