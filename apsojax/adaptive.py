@@ -4,17 +4,25 @@ Per hierarchical step s, the starting inertia of the next frame is chosen from t
 estimate: q ≥ τ1 → w0, τ0 ≤ q < τ1 → w1, q < τ0 → w2 (w0 < w1 < w2). Within a frame, while q < τ1 and the
 inertia used was not w2, the step is searched again from the next higher inertia. The state is an inertia
 *level* 0/1/2 per step, so the machine is a few integer `jnp.where`s that `lax` control flow can carry.
+
+Here: the state machine (`next_level`, `should_repeat`), the repeat loop (`search_with_repeats`), the
+thresholds (`Thresholds`: derive from qualities, save, load; `derive_thresholds` from a sequence's ground truth
+via `step_qualities`) and the bundled defaults.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from pathlib import Path
+from typing import NamedTuple
 
+import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 import yaml
-from jaxtyping import Array, Bool, Float, Int
+from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray
 
 W0, W1, W2 = 0.5, 1.2, 2.0  # the paper's starting inertia values (§7)
 TOP_LEVEL = 2
@@ -73,13 +81,10 @@ class Thresholds:
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> "Thresholds":
+        from .yamlio import load_yaml
+
         path = Path(path)
-        if not path.is_file():
-            raise ThresholdError(f"{path}: thresholds file not found")
-        try:
-            data = yaml.safe_load(path.read_text())
-        except yaml.YAMLError as e:
-            raise ThresholdError(f"{path}: not valid YAML ({e})") from e
+        data = load_yaml(path, ThresholdError, "thresholds file")
         if not isinstance(data, dict) or "tau0" not in data or "tau1" not in data:
             raise ThresholdError(f"{path}: expected a mapping with 'tau0' and 'tau1' lists")
         try:
@@ -106,3 +111,119 @@ def default_thresholds(silhouette: str = "symmetric", scoring: str = "placed") -
             "derive them with `apsojax thresholds SEQ` and pass them explicitly"
         )
     return Thresholds.from_yaml(path)
+
+
+# ------------------------------------------------------------------------------------------ the repeat loop
+
+
+class Search(NamedTuple):
+    """What one PSO search of a step returns (see `search_with_repeats`)."""
+
+    x: Float[Array, " dims"]  # the best position
+    f: Float[Array, ""]  # its fitness
+    evaluations: Int[Array, ""]
+    result: Int[Array, ""]  # apsojax.pso.RESULTS code
+
+
+class _Repeats(NamedTuple):
+    best: Search
+    level: Int[Array, ""]  # the inertia level of the latest search
+    repeats: Int[Array, ""]
+
+
+def search_with_repeats(
+    search: Callable[[Int[Array, ""], Float[Array, " dims"], PRNGKeyArray], Search],
+    centre: Float[Array, " dims"],
+    level: Int[Array, ""],
+    tau1: Float[Array, ""],
+    key: PRNGKeyArray,
+    quality: Callable[[Array], Array] = lambda f: 2.0 - f,
+) -> tuple[Search, Int[Array, ""]]:
+    """§6.1, Fig. 2: one step's search at inertia ``level``, repeated one level up while the estimate's quality
+    is below τ1 and the top level is unused. Returns the best search (evaluations summed over every repeat,
+    the worst result code kept) and the number of repeats.
+
+    ``search(level, centre, key)`` runs one search; ``quality`` maps a fitness to the quality the thresholds
+    are on (default: §4.3's 2 − fitness). Pure ``lax`` control flow: jit, vmap and scan it.
+
+    # NOTE: the paper does not say where a repeat starts; it restarts around the best estimate so far (the
+    # search region grows with the inertia), and the best over all repeats is kept.
+    """
+    first = search(level, centre, jax.random.fold_in(key, 0))
+
+    def cond(c: _Repeats):
+        return should_repeat(quality(c.best.f), tau1, c.level)
+
+    def body(c: _Repeats):
+        new = search(c.level + 1, c.best.x, jax.random.fold_in(key, c.repeats + 1))
+        better = new.f < c.best.f
+        best = Search(
+            jnp.where(better, new.x, c.best.x), jnp.where(better, new.f, c.best.f),
+            c.best.evaluations + new.evaluations, jnp.maximum(c.best.result, new.result),
+        )  # fmt: skip
+        return _Repeats(best, c.level + 1, c.repeats + 1)
+
+    out = jax.lax.while_loop(cond, body, _Repeats(first, jnp.asarray(level, jnp.int32), jnp.int32(0)))
+    return out.best, out.repeats
+
+
+# ---------------------------------------------------------------------------- §6.2: thresholds from truth
+
+
+def step_qualities(problem, config, pose, previous=None) -> Float[Array, " steps"]:
+    """Each hierarchical step's quality at a (e.g. ground-truth) pose, scored as the tracker scores it.
+
+    The tracker scores step s with the DOFs of steps 1..s placed in this frame and the others still at the
+    previous frame's estimate (they also decide which image silhouette counts as already covered). With
+    ``previous`` (the previous frame's pose) that state is reproduced: the DOFs of the later steps are taken
+    from ``previous``. Without it every DOF is at ``pose``. ``problem`` is an :class:`apsojax.track.Problem`,
+    ``config`` its `FitnessConfig`.
+    """
+    from .fitness import coverage, fitness_one
+
+    h = problem.hierarchy
+    pose = jnp.asarray(pose, jnp.float32)
+    previous = pose if previous is None else jnp.asarray(previous, jnp.float32)
+    n_dof = pose.shape[-1]
+    # the step at which each DOF is placed (DOFs no step searches stay at `previous`)
+    placed_at = jnp.full(n_dof, h.n_steps, jnp.int32).at[h.dof_index].min(
+        jnp.where(h.dof_valid, jnp.arange(h.n_steps)[:, None], h.n_steps).astype(jnp.int32)
+    )
+    m, cams, obs = problem.model, problem.cameras, problem.observations
+
+    def one(s, w):
+        p = jnp.where(placed_at <= s, pose, previous)
+        cov = coverage(m, cams, obs, p, w <= 0) if config.silhouette == "symmetric" else None
+        return 2.0 - fitness_one(m, cams, obs, p, w, config, cov)
+
+    return jax.vmap(one)(jnp.arange(h.n_steps), h.seg_weights)
+
+
+_step_qualities = eqx.filter_jit(step_qualities)
+
+
+def derive_thresholds(tracker, seq, *, frames=None, progress: bool = True) -> Thresholds:
+    """§6.2: τ0, τ1 per step of ``tracker``'s hierarchy from the qualities at ``seq``'s ground-truth poses (IK
+    of each frame's joints)."""
+    from tqdm.auto import tqdm
+
+    from .ik import fit_pose
+
+    if seq.ground_truth is None:
+        raise ValueError(f"{seq.path}: thresholds need ground truth (ground_truth/joints.npy)")
+    frames = range(seq.n_frames) if frames is None else frames
+    # NOTE: each frame's steps are scored with the later steps' DOFs at the previous frame's ground truth,
+    # the state the tracker scores them in when it tracks perfectly (see step_qualities); the first frame
+    # has no previous frame and uses its own pose throughout.
+    q, guess = [], None
+    fc = tracker.config.fitness
+    for f in tqdm(frames, desc="thresholds", disable=not progress, unit="frame"):
+        fit = fit_pose(tracker.body, np.asarray(seq.ground_truth[f]), guess=guess, n_starts=1 if guess is not None else 8)
+        previous = fit.pose if guess is None else guess
+        guess = fit.pose
+        q.append(np.asarray(_step_qualities(tracker.problem(tracker.observations(seq, f)), fc, fit.pose, previous)))
+    h = tracker.hierarchy
+    return Thresholds.from_qualities(
+        np.stack(q), h.names,
+        source=f"{seq.name}: {len(q)} ground-truth frames; silhouette={fc.silhouette}, scoring={h.scoring}",
+    )  # fmt: skip

@@ -7,10 +7,13 @@ then rewards moving the limb outwards to cover (measured on the example walk: at
 perturbations of one joint scored better than the truth in 92 of 780 probes with the default radii,
 25 with all radii ×1.25). So before tracking, one multiplicative factor per segment group is fitted by PSO
 (this package's own minimiser) to maximise the quality at the initial frame's known pose.
+
+`resolve_body` is the one place that decides which body a sequence is tracked with.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from typing import NamedTuple
 
 import equinox as eqx
@@ -94,7 +97,7 @@ def calibrate_radii(
     model = make_model(Body.create(dims, up=up), config)
     G = len(RADIUS_GROUPS)
     lower, upper = jnp.full((G,), bounds[0]), jnp.full((G,), bounds[1])
-    x, f, f0 = _search(model, cameras, obs, poses, jax.random.PRNGKey(seed), lower, upper, config)
+    x, f, f0 = _search(model, cameras, obs, poses, jax.random.key(seed), lower, upper, config)
     scales = {g: float(s) for g, s in zip(RADIUS_GROUPS, np.asarray(x))}
     radii = {
         seg: (r0 * scales[g], r1 * scales[g])
@@ -103,3 +106,35 @@ def calibrate_radii(
         for r0, r1 in [dims.radii[seg]]
     }
     return Calibration(BodyDims(dims.lengths, radii), scales, 2.0 - float(f0), 2.0 - float(f))
+
+
+def resolve_body(seq, *, dims: BodyDims | None = None, frame: int = 0, pose=None, calibrate: bool | None = None,
+                 fitness: FitnessConfig = FitnessConfig(), observe_config=None) -> tuple[BodyDims, Calibration | None]:  # fmt: skip
+    """The body to track ``seq`` with, and its radius calibration (None when not calibrated).
+
+    Lengths: ``dims`` (a known subject, e.g. a body YAML), else estimated from ``frame``'s ground-truth joints.
+    Radii: calibrated (`calibrate_radii`) when ``calibrate`` (default: when the lengths were estimated, i.e.
+    no ``dims``) at ``frame``'s pose — ``pose`` if given (the pose tracking starts from, e.g. ``--init-pose``),
+    else the IK of that frame's ground truth — on that frame's images alone.
+    """
+    from .ik import fit_pose
+    from .observe import ObserveConfig, device_observations, observe
+
+    if calibrate is None:
+        calibrate = dims is None
+    if dims is None:
+        if seq.ground_truth is None:
+            raise ValueError(f"{seq.path}: no ground truth to estimate the body from; give body dimensions "
+                             "(`body:` in the config, a BodyDims YAML)")  # fmt: skip
+        dims = BodyDims.from_joints(np.asarray(seq.ground_truth[frame]))
+    if not calibrate:
+        return dims, None
+    if pose is None:
+        if seq.ground_truth is None:
+            raise ValueError(f"{seq.path}: radius calibration needs a known pose at frame {frame}")
+        pose = fit_pose(Body.create(dims, up=seq.up), np.asarray(seq.ground_truth[frame])).pose
+    oc = ObserveConfig() if observe_config is None else observe_config
+    obs = device_observations(observe(seq, frame, oc, coverage_points=fitness.coverage_points), seq.cameras)
+    cal = calibrate_radii(dims, seq.cameras, jax.tree.map(lambda a: a[None], obs), jnp.asarray(pose)[None],
+                          up=seq.up, config=dataclasses.replace(fitness, silhouette="symmetric"))  # fmt: skip
+    return cal.dims, cal

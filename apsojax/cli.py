@@ -12,10 +12,11 @@ apsojax render     BVH --out SEQ [--fps 30] [--start 1] [--stop N] [--max-frames
 apsojax overlay    RUN --sequence SEQ --out DIR [--trial 0] [--no-mp4]   the estimated model over the images
 ```
 
-A run folder (`track`, `demo --out`) holds joints.npy (trials, frames, 15, 3; world mm, DATASET.md joint
-order), poses.npy (trials, frames, 31), records.npz (every FrameRecord field, frames, seconds), summary.json,
-summary.csv, config.yaml (`apsojax.config.dump_config`) and body.yaml (the dimensions tracked with), rewritten
-after every frame; a run stopped by an error keeps what it computed, marked ``"status": "interrupted: ..."``.
+A run folder (`track`, `demo --out`; format in :mod:`apsojax.results`) holds joints.npy (trials, frames, 15, 3;
+world mm, DATASET.md joint order), poses.npy (trials, frames, 31), records/ (the other TrackResult fields),
+summary.json, summary.csv, config.yaml (`apsojax.config.dump_config`) and body.yaml (the dimensions tracked
+with), each frame appended as it is tracked; a run stopped by an error keeps what it computed, marked
+``"status": "interrupted: ..."``.
 
 Every command takes ``--config FILE`` where it tracks (see ``apsojax/configs/default.yaml``), ``--debug``
 (show a traceback on error) and ``--progress/--no-progress`` (default: bars when stderr is a terminal).
@@ -25,18 +26,12 @@ Errors print one line, ``apsojax: error: ...``, to stderr and exit non-zero.
 from __future__ import annotations
 
 import argparse
-import csv
-import io
-import json
-import math
-import os
-import platform
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
-__all__ = ["main", "build_parser", "bootstrap_difference"]
+__all__ = ["main", "build_parser"]
 
 
 class CLIError(Exception):
@@ -71,28 +66,9 @@ def _progress(args) -> bool:
     return sys.stderr.isatty() if p is None else bool(p)
 
 
-def _num(x) -> float | None:
-    """A JSON-safe float (None for NaN / inf / missing)."""
-    if x is None:
-        return None
-    x = float(x)
-    return x if math.isfinite(x) else None
-
-
 def _fmt_s(seconds: float) -> str:
     m, s = divmod(float(seconds), 60.0)
     return f"{int(m)} min {s:.0f} s" if m >= 1 else f"{s:.1f} s"
-
-
-def machine() -> str:
-    """CPU, cores, accelerator and versions, for the record of a run."""
-    import jax
-
-    dev = jax.devices()[0]
-    cpu = platform.processor() or platform.machine()
-    kind = dev.platform if dev.device_kind.lower() == dev.platform.lower() else f"{dev.platform} {dev.device_kind}"
-    return (f"{platform.system()} {cpu}, {os.cpu_count()} CPU cores, device {kind}, "
-            f"jax {jax.__version__}, python {platform.python_version()}")  # fmt: skip
 
 
 def _version() -> str:
@@ -133,7 +109,8 @@ def _read_pose(path: str):
     """An initial pose: a .npy of 31 values, or a YAML / JSON mapping of DOF names (mm, radians)."""
     import numpy as np
 
-    from .body import pose_from_dict
+    from .body import DOF_NAMES, pose_from_dict
+    from .yamlio import load_yaml
 
     p = Path(path)
     if not p.is_file():
@@ -143,229 +120,124 @@ def _read_pose(path: str):
             pose = np.load(p, allow_pickle=False)
         except (OSError, ValueError) as e:
             raise CLIError(f"{p}: could not read as a .npy array: {_one_line(e)}") from e
-        if pose.shape != (31,) or not np.all(np.isfinite(pose)):
-            raise CLIError(f"{p}: an initial pose is 31 finite values, got shape {pose.shape}")
-        return pose.astype(np.float32)
-    import yaml
+        if pose.shape != (31,) or pose.dtype.kind not in "iuf":
+            raise CLIError(f"{p}: an initial pose is 31 numbers, got shape {pose.shape} of {pose.dtype}")
+        with np.errstate(over="ignore"):
+            pose32 = pose.astype(np.float32)
+        bad = np.flatnonzero(~np.isfinite(pose32))
+        if bad.size:
+            raise CLIError(f"{p}: DOF {DOF_NAMES[bad[0]]!r} must be a finite number, got {float(pose[bad[0]])}")
+        return pose32
 
-    try:
-        data = yaml.safe_load(p.read_text())
-    except yaml.YAMLError as e:
-        raise CLIError(f"{p}: not valid YAML / JSON: {_one_line(e)}") from e
+    data = load_yaml(p, CLIError, "initial pose file")  # JSON is read as YAML
     if not isinstance(data, dict):
         raise CLIError(f"{p}: expected a mapping of DOF names to values (see apsojax.DOF_NAMES)")
+    values = {}
+    for k, v in data.items():
+        if isinstance(v, str):  # PyYAML reads 1e-3 (no dot) as text
+            try:
+                v = float(v)
+            except ValueError:
+                pass
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise CLIError(f"{p}: DOF {k!r} must be a number, got {v!r:.60}")
+        if not abs(v) <= float(np.finfo(np.float32).max):  # NaN, ±inf, or beyond float32
+            raise CLIError(f"{p}: DOF {k!r} must be a finite number, got {v!r}")
+        values[k] = float(v)
     try:
-        return pose_from_dict({k: float(v) for k, v in data.items()})
+        return pose_from_dict(values)
     except KeyError as e:
         raise CLIError(f"{p}: {e.args[0]}") from None
-    except (TypeError, ValueError) as e:
-        raise CLIError(f"{p}: DOF values must be numbers ({_one_line(e)})") from None
 
 
 def _prepare(seq, cfg, *, start: int, init_from_gt: int | None = None, init_pose: str | None = None):
-    """The tracker, the initial pose at frame ``start``, where that pose came from, and the body dimensions."""
+    """The tracker, the initial pose at frame ``start``, where that pose came from, and the body dimensions.
+
+    The body is decided in one place (:func:`apsojax.calibrate.resolve_body`): the config's `body:` file, else
+    estimated from the ground truth and its radii calibrated at the initial pose, whichever way it was given."""
     gt = seq.ground_truth
-    if init_pose is not None:
-        pose0 = _read_pose(init_pose)
-        dims = cfg.body_dims(seq, start)
-        return cfg.tracker(seq, dims=dims), pose0, f"pose file {init_pose}", dims
     if init_from_gt is not None:
         if gt is None:
             raise CLIError(f"{seq.path}: --init-from-gt needs ground truth (ground_truth/joints.npy), and the "
                            "sequence has none; give --init-pose FILE")  # fmt: skip
         if not 0 <= init_from_gt < seq.n_frames:
             raise CLIError(f"--init-from-gt {init_from_gt}: frame out of range 0..{seq.n_frames - 1}", 2)
-    elif gt is None:
+    elif gt is None and init_pose is None:
         raise CLIError(f"{seq.path}: the sequence has no ground truth to take the initial pose from; give "
                        "--init-pose FILE (and body: in the --config)")  # fmt: skip
+    if gt is None and cfg.body is None:
+        raise CLIError(f"{seq.path}: the sequence has no ground truth to estimate the body from; set body: in the "
+                       "--config to a BodyDims YAML")  # fmt: skip
+    if init_pose is not None:
+        pose0 = _read_pose(init_pose)
+        tracker = cfg.tracker(seq, frame=start, pose=pose0)
+        return tracker, pose0, f"pose file {init_pose}", tracker.dims
     frame = start if init_from_gt is None else init_from_gt
     tracker = cfg.tracker(seq, frame=frame)
     return tracker, tracker.pose_from_ground_truth(seq, frame), f"IK of ground-truth frame {frame}", tracker.dims
 
 
 def _track_frames(tracker, seq, pose0, *, trials, seed, start, stop, progress, on_frame=None):
-    """Frames START+1..STOP-1 through `Tracker.run` (all trials batched in one compiled call per frame,
-    sharded over the visible devices), with a callback after each frame. Returns (TrackResult or None, the
-    exception that stopped it or None): what was computed before an error or Ctrl-C is kept."""
-    last = []
+    """Frames START+1..STOP-1 through `Tracker.run` (all trials batched in one compiled call per frame, sharded
+    over the visible devices), each frame handed to ``on_frame(frame, record, seconds)`` as it is done.
+    Returns (TrackResult or None, frames done, the exception that stopped it or None)."""
+    done = []
 
-    def keep(result):
-        last[:] = [result]
+    def count(frame, record, seconds):
+        done.append(frame)
         if on_frame is not None:
-            on_frame(result)
+            on_frame(frame, record, seconds)
 
     try:
-        result = tracker.run(seq, pose0, trials=trials, seed=seed, start=start, stop=stop, progress=progress,
-                             on_frame=keep)  # fmt: skip
+        result = tracker.run(
+            seq, pose0, trials=trials, seed=seed, start=start, stop=stop, progress=progress, on_frame=count
+        )
     except (Exception, KeyboardInterrupt) as e:
-        return (last[0] if last else None), e
-    return result, None
+        return None, len(done), e
+    return result, len(done), None
 
 
-def _errors(result, seq):
+def _summarise(result, seq) -> dict[str, Any]:
+    """`apsojax.results.summarise` against the sequence's ground truth (error fields None without one)."""
     import numpy as np
 
-    if seq.ground_truth is None or result is None:
-        return None
-    return result.errors(np.asarray(seq.ground_truth)[result.frames])  # (trials, frames)
+    from .results import summarise
 
-
-def summarise(result, seq) -> dict[str, Any]:
-    """Per trial and overall: mean / worst joint error (mm; None without ground truth), mean quality
-    (2 − whole-body fitness, the paper's overlap), evaluations and seconds per frame."""
-    import numpy as np
-
-    if result is None:
-        return {"frames": [], "overall": None, "per_trial": []}
-    err = _errors(result, seq)
-    overlap = 2.0 - np.asarray(result.fitness, np.float64)  # (trials, frames)
-    evals = np.asarray(result.evaluations, np.float64)
-    secs = np.asarray(result.seconds, np.float64)
-    # the first frame's call includes compilation: leave it out when there are others
-    s_frame = float(secs[1:].mean()) if len(secs) > 1 else float(secs[0])
-    frames = [int(f) for f in result.frames]
-    per_trial = []
-    for t in range(overlap.shape[0]):
-        row: dict[str, Any] = {"trial": t, "frames": len(frames)}
-        if err is not None:
-            w = int(np.argmax(err[t]))
-            row.update(mean_joint_error_mm=_num(err[t].mean()), worst_frame_error_mm=_num(err[t, w]),
-                       worst_frame=frames[w])  # fmt: skip
-        else:
-            row.update(mean_joint_error_mm=None, worst_frame_error_mm=None, worst_frame=None)
-        row.update(mean_quality=_num(overlap[t].mean()), evaluations_per_frame=_num(evals[t].mean()),
-                   repeats_per_frame=_num(np.asarray(result.repeats)[t].sum(-1).mean()),
-                   seconds_per_frame=s_frame)  # fmt: skip
-        per_trial.append(row)
-    overall: dict[str, Any] = {"trials": overlap.shape[0], "frames": len(frames)}
-    if err is not None:
-        tm = err.mean(1)
-        fi, ff = np.unravel_index(int(np.argmax(err)), err.shape)
-        overall.update(mean_joint_error_mm=_num(tm.mean()), std_joint_error_mm=_num(tm.std()),
-                       worst_frame_error_mm=_num(err[fi, ff]), worst_frame=frames[ff], worst_trial=int(fi))  # fmt: skip
-    else:
-        overall.update(mean_joint_error_mm=None, std_joint_error_mm=None, worst_frame_error_mm=None,
-                       worst_frame=None, worst_trial=None)  # fmt: skip
-    overall.update(
-        mean_quality=_num(overlap.mean()), std_quality=_num(overlap.mean(1).std()),
-        evaluations_per_frame=_num(evals.mean()), repeats_per_frame=_num(np.asarray(result.repeats).sum(-1).mean()),
-        seconds_per_frame=s_frame, first_frame_seconds=_num(secs[0]), tracking_seconds=_num(secs.sum()),
-    )  # fmt: skip
-    return {"frames": frames, "overall": overall, "per_trial": per_trial}
-
-
-# ------------------------------------------------------------------------------------------------ run folder
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-
-
-def _npy_bytes(a) -> bytes:
-    import numpy as np
-
-    buf = io.BytesIO()
-    np.save(buf, a, allow_pickle=False)
-    return buf.getvalue()
-
-
-def write_run(out: Path, result, seq, cfg, meta: dict[str, Any], status: str) -> dict[str, Any]:
-    """Write a run folder: joints.npy, poses.npy, records.npz, summary.json, summary.csv, config.yaml.
-
-    Each file is replaced atomically, so a run stopped at any point leaves a consistent folder."""
-    import numpy as np
-
-    from .config import dump_config
-
-    out.mkdir(parents=True, exist_ok=True)
-    _atomic_write(out / "config.yaml", dump_config(cfg).encode())
-    if result is not None:
-        _atomic_write(out / "joints.npy", _npy_bytes(np.asarray(result.joints, np.float32)))
-        _atomic_write(out / "poses.npy", _npy_bytes(np.asarray(result.poses, np.float32)))
-        buf = io.BytesIO()
-        from .track import FrameRecord
-
-        # FrameRecord's field names (TrackResult's first fields, stacked over trials and frames)
-        cols = {k: np.asarray(v) for k, v in zip(FrameRecord._fields, result)}
-        np.savez(buf, **cols, frames=np.asarray(result.frames), seconds=np.asarray(result.seconds))
-        _atomic_write(out / "records.npz", buf.getvalue())
-    summ = summarise(result, seq)
-    summary = {
-        "status": status,
-        **meta,
-        "frames": summ["frames"],
-        "overall": summ["overall"],
-        "per_trial": summ["per_trial"],
-        "config": cfg.to_dict(),
-        "machine": machine(),
-        "apsojax_version": _version(),
-        "notes": "joint errors: mean Euclidean distance over the 15 joints (mm); quality: 2 - whole-body fitness; "
-                 "seconds_per_frame: wall time of one frame's call for all trials together, the first frame "
-                 "(compilation) left out",
-    }  # fmt: skip
-    _atomic_write(out / "summary.json", (json.dumps(summary, indent=1) + "\n").encode())
-    cols = ["trial", "frames", "method", "mean_joint_error_mm", "worst_frame_error_mm", "worst_frame",
-            "mean_quality", "evaluations_per_frame", "repeats_per_frame", "seconds_per_frame"]  # fmt: skip
-    text = io.StringIO()
-    w = csv.DictWriter(text, cols, extrasaction="ignore", lineterminator="\n")
-    w.writeheader()
-    for row in summ["per_trial"]:
-        w.writerow({**{k: ("" if v is None else v) for k, v in row.items()}, "method": meta.get("method")})
-    _atomic_write(out / "summary.csv", text.getvalue().encode())
-    return summary
+    gt = seq.ground_truth
+    return summarise(result, None if gt is None else np.asarray(gt)[result.frames])
 
 
 def _run_to_dir(args, seq, cfg, tracker, pose0, init_desc, dims, start, stop, out: Path | None):
-    """Track and (if ``out``) write the run folder after every frame (and body.yaml, the dimensions tracked
-    with); on failure write what exists, marked interrupted, and raise a one-line `CLIError`.
+    """Track, appending each frame to the run folder ``out`` (if given) as it comes (`apsojax.results.RunWriter`);
+    on failure the folder keeps the frames done, marked interrupted, and a one-line `CLIError` is raised.
     Returns (result, wall seconds)."""
-    if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
-        dims.to_yaml(out / "body.yaml")
-    meta = {
-        "method": cfg.method,
-        "sequence": {"name": seq.name, "path": str(Path(seq.path).resolve()), "frames": seq.n_frames,
-                     "ground_truth": seq.ground_truth is not None},
-        "start": start, "stop": stop, "trials": args.trials, "seed": args.seed, "initial_pose": init_desc,
-    }  # fmt: skip
+    from .results import RunWriter, stop_reason
+
     n = stop - start - 1
+    writer = None
+    if out is not None:
+        sequence = {"name": seq.name, "path": str(Path(seq.path).resolve()), "frames": seq.n_frames}
+        meta = {"method": cfg.method, "sequence": {**sequence, "ground_truth": seq.ground_truth is not None}}
+        meta.update(start=start, stop=stop, trials=args.trials, seed=args.seed, initial_pose=init_desc)
+        writer = RunWriter(out, n, ground_truth=seq.ground_truth, meta=meta, config=cfg, body=dims)
     t0 = time.perf_counter()
-
-    def on_frame(res):
-        if out is not None:
-            meta["wall_seconds"] = time.perf_counter() - t0
-            write_run(out, res, seq, cfg, meta, f"running: {len(res.frames)} of {n} frames")
-
-    res, exc = _track_frames(tracker, seq, pose0, trials=args.trials, seed=args.seed, start=start, stop=stop,
-                             progress=_progress(args), on_frame=on_frame)  # fmt: skip
+    append = None if writer is None else writer.append
+    res, done, exc = _track_frames(tracker, seq, pose0, trials=args.trials, seed=args.seed, start=start, stop=stop,
+                                   progress=_progress(args), on_frame=append)  # fmt: skip
     wall = time.perf_counter() - t0
-    meta["wall_seconds"] = wall
+    reason = None if exc is None else stop_reason(exc)
+    if writer is not None:
+        writer.close(None if exc is None else f"interrupted: {reason}")
     if exc is not None:
-        reason = (
-            "KeyboardInterrupt" if isinstance(exc, KeyboardInterrupt) else f"{type(exc).__name__}: {_one_line(exc)}"
-        )
-        done = 0 if res is None else len(res.frames)
-        if out is not None:
-            write_run(out, res, seq, cfg, meta, f"interrupted: {reason}")
         if getattr(args, "debug", False):
             raise exc
         where = f"; wrote the {done} finished frames to {out}" if out is not None else ""
-        raise CLIError(f"interrupted after {done} of {n} frames ({reason}){where}",
-                       130 if isinstance(exc, KeyboardInterrupt) else 1) from exc  # fmt: skip
-    if out is not None:
-        write_run(out, res, seq, cfg, meta, "complete")
+        code = 130 if isinstance(exc, KeyboardInterrupt) else 1
+        raise CLIError(f"interrupted after {done} of {n} frames ({reason}){where}", code) from exc
     return res, wall
 
 
 # ----------------------------------------------------------------------------------------------- tables
-
-
-def _pm(mean, std, fmt: str = ".1f") -> str:
-    if mean is None:
-        return "—"
-    return f"{mean:{fmt}} ± {std:{fmt}}" if std is not None else f"{mean:{fmt}}"
 
 
 def _table(header: list[str], rows: list[list[str]]) -> str:
@@ -375,22 +247,18 @@ def _table(header: list[str], rows: list[list[str]]) -> str:
 
 
 def _run_table(summary: dict[str, Any]) -> str:
-    def row(name, r):
-        err = "—" if r["mean_joint_error_mm"] is None else f"{r['mean_joint_error_mm']:.1f}"
-        if r.get("std_joint_error_mm") is not None and name == "all":
-            err = _pm(r["mean_joint_error_mm"], r["std_joint_error_mm"])
-        worst = "—"
-        if r["worst_frame_error_mm"] is not None:
-            worst = f"{r['worst_frame_error_mm']:.1f} (frame {r['worst_frame']})"
-        return [name, str(r["frames"]), err, worst, f"{r['mean_quality']:.3f}", f"{r['evaluations_per_frame']:.0f}",
-                f"{r['seconds_per_frame']:.2f}"]  # fmt: skip
+    """Per trial (and all together): the spread of each "±" is across frames; below it, across trials."""
+    from .results import table
 
-    header = ["trial", "frames", "mean joint error mm", "worst frame mm", "overlap", "evaluations/frame",
-              "seconds/frame"]  # fmt: skip
-    rows = [row(str(r["trial"]), r) for r in summary["per_trial"]]
+    rows = [({"trial": r["trial"]}, r) for r in summary["per_trial"]]
     if len(rows) > 1:
-        rows.append(row("all", summary["overall"]))
-    return _table(header, rows)
+        rows.append(({"trial": "all"}, summary))
+    text = table(rows, spread="frames")
+    e = summary["error_mm"]
+    if len(rows) > 1 and e["mean"] is not None:
+        text += (f"\n\nOver the {summary['trials']} trials: error {e['mean']:.1f} ± {e['std_across_trials']:.1f} mm "
+                 "(mean ± std across trials, of the per-trial means).")  # fmt: skip
+    return text
 
 
 # ---------------------------------------------------------------------------------------------- commands
@@ -398,6 +266,7 @@ def _run_table(summary: dict[str, Any]) -> str:
 
 def cmd_demo(args) -> int:
     from . import EXAMPLE
+    from .results import machine
     from .sequence import load_sequence
 
     t_all = time.perf_counter()
@@ -410,19 +279,19 @@ def cmd_demo(args) -> int:
     print(f"apsojax demo: {cfg.method.upper()} on the bundled example '{seq.name}' ({len(seq.camera_names)} views), "
           f"{args.frames} frames, {args.trials} trial(s), initial pose: {init}", flush=True)  # fmt: skip
     res, _ = _run_to_dir(args, seq, cfg, tracker, pose0, init, dims, start, stop, Path(args.out) if args.out else None)
-    summary = summarise(res, seq)
+    summary = _summarise(res, seq)
     total = time.perf_counter() - t_all
     print()
     print(_run_table(summary))
-    o = summary["overall"]
-    print(f"\nTook {_fmt_s(total)} in all ({_fmt_s(o['first_frame_seconds'])} for the first frame, which includes "
-          f"compilation); {machine()}.")  # fmt: skip
+    print(f"\nTook {_fmt_s(total)} in all ({_fmt_s(summary['first_frame_seconds'])} for the first frame, which "
+          f"includes compilation); {machine()}.")  # fmt: skip
     if args.out:
         print(f"Run written to {args.out}")
     return 0
 
 
 def cmd_track(args) -> int:
+    from .results import read_run
     from .sequence import load_sequence
 
     if args.trials < 1:
@@ -433,18 +302,16 @@ def cmd_track(args) -> int:
     tracker, pose0, init, dims = _prepare(seq, cfg, start=start, init_from_gt=args.init_from_gt,
                                           init_pose=args.init_pose)  # fmt: skip
     out = Path(args.out)
-    res, wall = _run_to_dir(args, seq, cfg, tracker, pose0, init, dims, start, stop, out)
-    summary = json.loads((out / "summary.json").read_text())
-    print(_run_table(summary))
+    _, wall = _run_to_dir(args, seq, cfg, tracker, pose0, init, dims, start, stop, out)
+    print(_run_table(read_run(out).summary))
     print(f"\n{cfg.method.upper()} on {seq.name}: frames {start + 1}..{stop - 1}, {args.trials} trial(s) in "
           f"{_fmt_s(wall)}; written to {out}")  # fmt: skip
     return 0
 
 
 def cmd_thresholds(args) -> int:
-    from .hierarchy import step_names
+    from .adaptive import derive_thresholds
     from .sequence import load_sequence
-    from .track import derive_thresholds
 
     seq = load_sequence(args.sequence)
     if seq.ground_truth is None:
@@ -457,29 +324,18 @@ def cmd_thresholds(args) -> int:
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     th.to_yaml(out)
-    names = th.steps or step_names(len(th.tau0))
+    names = th.steps or tracker.hierarchy.names
     print(_table(["step", "tau0", "tau1"], [[n, f"{a:.4f}", f"{b:.4f}"] for n, a, b in zip(names, th.tau0, th.tau1)]))
-    print(f"\nThresholds from {stop - start} ground-truth frames of {seq.name} (silhouette={cfg.fitness.silhouette}, "
-          f"scoring={cfg.tracking.scoring}) written to {out}; use them with `apso: {{thresholds: {out}}}`.")  # fmt: skip
+    print(f"\nThresholds from {stop - start} ground-truth frames of {seq.name} (silhouette="
+          f"{cfg.fitness.silhouette}, scoring={cfg.tracking.scoring}) written to {out}; use them with "
+          f"`apso: {{thresholds: {out}}}`.")  # fmt: skip
     return 0
-
-
-def bootstrap_difference(a, b, n_resamples: int, rng) -> tuple[float, float, float]:
-    """mean(a) − mean(b) and its 95% percentile bootstrap interval, resampling each set of trials with
-    replacement (the two methods' trials are independent)."""
-    import numpy as np
-
-    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    ia = rng.integers(0, len(a), (n_resamples, len(a)))
-    ib = rng.integers(0, len(b), (n_resamples, len(b)))
-    d = a[ia].mean(1) - b[ib].mean(1)
-    lo, hi = np.percentile(d, [2.5, 97.5])
-    return float(a.mean() - b.mean()), float(lo), float(hi)
 
 
 def cmd_compare(args) -> int:
     import numpy as np
 
+    from .results import bootstrap_difference, git_commit, machine, table, write_json
     from .sequence import load_sequence
 
     if args.trials < 1:
@@ -497,44 +353,29 @@ def cmd_compare(args) -> int:
         for m in methods:
             cfg = base.replace({"tracker": {"method": m}})
             tracker, pose0, init, _ = _prepare(seq, cfg, start=start, init_pose=args.init_pose)
-            res, exc = _track_frames(tracker, seq, pose0, trials=args.trials, seed=args.seed, start=start,
-                                     stop=stop, progress=_progress(args))  # fmt: skip
+            res, _, exc = _track_frames(tracker, seq, pose0, trials=args.trials, seed=args.seed, start=start,
+                                        stop=stop, progress=_progress(args))  # fmt: skip
             if exc is not None:
                 if args.debug or isinstance(exc, KeyboardInterrupt):
                     raise exc
                 raise CLIError(f"{m} on {seq.name}: {type(exc).__name__}: {_one_line(exc)}") from exc
-            s = summarise(res, seq)
-            err = _errors(res, seq)
-            per_method[m] = {
-                "err": None if err is None else err.mean(1),
-                "evals": np.asarray(res.evaluations, np.float64).mean(1),
-            }
-            o = s["overall"]
-            rows.append({"sequence": seq.name, "method": m, **o, "initial_pose": init,
-                         "per_trial_error_mm": None if err is None else [float(x) for x in err.mean(1)],
-                         "per_trial_evaluations": [float(x) for x in per_method[m]["evals"]]})  # fmt: skip
+            per_method[m] = _summarise(res, seq)
+            rows.append({"sequence": seq.name, "method": m, "initial_pose": init, "summary": per_method[m]})
         if "apso" in per_method and "hpso" in per_method and args.bootstrap > 0:
             rng = np.random.default_rng(args.seed)
-            a, h = per_method["apso"], per_method["hpso"]
-            for what, unit, xa, xh in (("mean joint error", "mm", a["err"], h["err"]),
-                                       ("evaluations per frame", "", a["evals"], h["evals"])):  # fmt: skip
-                if xa is None:
+            for what, unit, key in (("mean joint error", "mm", "error_mm"), ("evaluations per frame", "", None)):
+                xa, xh = ([r[key]["mean"] if key else r["evaluations_per_frame"] for r in per_method[k]["per_trial"]]
+                          for k in ("apso", "hpso"))  # fmt: skip
+                if None in xa or None in xh:  # no ground truth (or a trial's error is not finite)
                     continue
                 d, lo, hi = bootstrap_difference(xa, xh, args.bootstrap, rng)
                 cis.append({"sequence": seq.name, "quantity": what, "unit": unit, "difference": d, "ci95": [lo, hi],
                             "zero_inside": bool(lo <= 0.0 <= hi), "resamples": args.bootstrap,
                             "trials": [len(xa), len(xh)]})  # fmt: skip
 
-    header = ["sequence", "method", "trials", "frames", "error mm (mean ± std)", "worst frame mm",
-              "overlap (mean ± std)", "s/frame (all trials)", "evaluations/frame"]  # fmt: skip
-    table = _table(header, [[
-        r["sequence"], r["method"].upper(), str(r["trials"]), str(r["frames"]),
-        _pm(r["mean_joint_error_mm"], r["std_joint_error_mm"]),
-        "—" if r["worst_frame_error_mm"] is None else f"{r['worst_frame_error_mm']:.1f}",
-        _pm(r["mean_quality"], r["std_quality"], ".3f"), f"{r['seconds_per_frame']:.2f}",
-        f"{r['evaluations_per_frame']:.0f}",
-    ] for r in rows])  # fmt: skip
-    lines = [table, ""]
+    labels = [{"sequence": r["sequence"], "method": r["method"].upper(), "trials": r["summary"]["trials"],
+               "frames": r["summary"]["frames"]} for r in rows]  # fmt: skip
+    lines = [table(zip(labels, [r["summary"] for r in rows]), spread="trials"), ""]
     for c in cis:
         lo, hi = c["ci95"]
         verdict = ("0 is inside the interval: no significant difference at the 95% level" if c["zero_inside"]
@@ -547,30 +388,29 @@ def cmd_compare(args) -> int:
     if not cis and {"apso", "hpso"} <= set(methods) and args.bootstrap > 0:
         lines.append("- no bootstrap: no sequence had ground truth and both methods")
     wall = time.perf_counter() - t_all
-    lines.append(f"\n{args.trials} trial(s) per method batched in one compiled call per frame; s/frame is that "
-                 f"call's wall time (first frame, with compilation, left out). Total {_fmt_s(wall)}. {machine()}.")  # fmt: skip
+    lines.append(f"\n{args.trials} trial(s) per method batched in one compiled call per frame; ± is the std across "
+                 "trials (of the per-trial means); s/frame is that call's wall time (first frame, with compilation, "
+                 f"left out). Total {_fmt_s(wall)}. {machine()}.")  # fmt: skip
     text = "\n".join(lines)
     print(text)
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
         doc = {"rows": rows, "bootstrap": cis, "methods": methods, "trials": args.trials, "seed": args.seed,
-               "frames": args.frames, "config": base.to_dict(), "machine": machine(),
+               "frames": args.frames, "config": base.to_dict(), "machine": machine(), "commit": git_commit(),
                "apsojax_version": _version(), "wall_seconds": wall}  # fmt: skip
-        _atomic_write(out / "compare.json", (json.dumps(doc, indent=1) + "\n").encode())
-        _atomic_write(out / "compare.md", (text + "\n").encode())
+        write_json(out / "compare.json", doc)
+        (out / "compare.md").write_text(text + "\n")
         print(f"\nWritten to {out / 'compare.md'} and {out / 'compare.json'}")
     return 0
 
 
 def cmd_render(args) -> int:
+    from .synth import sequence_from_bvh
+
     bvh = Path(args.bvh)
     if not bvh.is_file():
         raise CLIError(f"{bvh}: BVH file not found")
-    try:
-        from .synth import sequence_from_bvh
-    except ImportError as e:
-        raise CLIError(f"`render` needs apsojax.synth, which could not be imported ({_one_line(e)})") from e
     kw = dict(fps=args.fps, start=args.start, stop=args.stop, max_frames=args.max_frames, seed=args.seed,
               progress=_progress(args))  # fmt: skip
     t0 = time.perf_counter()
@@ -581,18 +421,14 @@ def cmd_render(args) -> int:
 
 def cmd_overlay(args) -> int:
     from .sequence import load_sequence
+    from .viz import overlay_run
 
     run = Path(args.run)
     if not run.is_dir():
         raise CLIError(f"{run}: run folder not found (make one with `apsojax track SEQ --out DIR`)")
-    missing = [f for f in ("poses.npy", "records.npz") if not (run / f).is_file()]
-    if missing:
-        raise CLIError(f"{run}: not a run folder of `apsojax track` (no {', '.join(missing)})")
+    if not (run / "summary.json").is_file():
+        raise CLIError(f"{run}: not a run folder of `apsojax track` (no summary.json)")
     seq = load_sequence(args.sequence)
-    try:
-        from .viz import overlay_run
-    except ImportError as e:
-        raise CLIError(f"`overlay` needs apsojax.viz, which could not be imported ({_one_line(e)})") from e
     t0 = time.perf_counter()
     written = overlay_run(run, seq, Path(args.out), trial=args.trial, mp4=not args.no_mp4)
     n = len(written) if written is not None else 0
@@ -637,8 +473,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     t = sub.add_parser("track", parents=[common, config], help="track a sequence and write a run folder",
                        description="Track a sequence folder (DATASET.md) and write DIR/joints.npy (trials, frames, "
-                       "15, 3; world mm), poses.npy (trials, frames, 31), records.npz, summary.json, summary.csv "
-                       "and config.yaml, updated after every frame.")  # fmt: skip
+                       "15, 3; world mm), poses.npy (trials, frames, 31), records/, summary.json, summary.csv, "
+                       "config.yaml and body.yaml, each frame appended as it is tracked.")  # fmt: skip
     t.add_argument("sequence", metavar="SEQ", help="sequence folder")
     t.add_argument("--out", required=True, metavar="DIR", help="run folder to write")
     t.add_argument("--method", choices=methods, default=None, help="default: the config's tracker.method (apso)")

@@ -117,7 +117,7 @@ def fit_pose(
         raise ValueError(f"fit_pose: joints must have shape (15, 3), got {tuple(joints.shape)}")
     if not bool(jnp.all(jnp.isfinite(joints))):
         raise ValueError("fit_pose: joints contain NaN or inf")
-    starts = _starts(body, joints, guess, n_starts, jax.random.PRNGKey(seed))
+    starts = _starts(body, joints, guess, n_starts, jax.random.key(seed))
     return _fit_multi(body, joints, starts, jnp.float32(prior_mm_per_rad), max_steps)
 
 

@@ -18,13 +18,16 @@ Background subtraction is made robust to two things real rooms do and the empty-
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import functools
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, NamedTuple
 
 import cv2
 import numpy as np
 
 if TYPE_CHECKING:
+    from .cameras import Cameras
+    from .fitness import Observations
     from .sequence import Sequence
 
 __all__ = [
@@ -37,6 +40,8 @@ __all__ = [
     "sample_silhouette_pixels",
     "observe",
     "observe_images",
+    "undistort_maps",
+    "device_observations",
 ]
 
 
@@ -84,28 +89,29 @@ class ObserveConfig:
     - `silhouette_blur`: Gaussian sigma of the silhouette map (0: the binary mask itself).
     """
 
+    # metadata: the bounds apsojax.config checks ("ge"/"gt" lower, "le" upper)
     correct_exposure: bool = True
-    exposure_stride: int = 6
-    exposure_iterations: int = 4
-    max_gain: float = 2.0
-    diff_threshold: float = 18.0
-    diff_sigmas: float = 6.0
-    contrast_fraction: float = 0.4
-    contrast_radius: int = 2
-    shadow_lo: float = 0.3
-    shadow_hi: float = 0.95
-    shadow_window: int = 5
-    shadow_residual_sigmas: float = 3.0
-    shadow_residual_min: float = 3.0
-    shadow_min_plate: float = 8.0
-    open_size: int = 3
-    close_size: int = 1
-    max_hole_area: int = 40
-    min_component_area: int = 100
-    edge_threshold: float = 40.0
-    edge_dilation: int = 5
-    edge_blur: float = 1.5
-    silhouette_blur: float = 1.0
+    exposure_stride: int = field(default=6, metadata={"ge": 1})
+    exposure_iterations: int = field(default=4, metadata={"ge": 1})
+    max_gain: float = field(default=2.0, metadata={"ge": 1.0})
+    diff_threshold: float = field(default=18.0, metadata={"ge": 0})
+    diff_sigmas: float = field(default=6.0, metadata={"ge": 0})
+    contrast_fraction: float = field(default=0.4, metadata={"ge": 0, "le": 1})
+    contrast_radius: int = field(default=2, metadata={"ge": 0})
+    shadow_lo: float = field(default=0.3, metadata={"gt": 0, "le": 1})
+    shadow_hi: float = field(default=0.95, metadata={"gt": 0, "le": 1})
+    shadow_window: int = field(default=5, metadata={"ge": 0})
+    shadow_residual_sigmas: float = field(default=3.0, metadata={"ge": 0})
+    shadow_residual_min: float = field(default=3.0, metadata={"ge": 0})
+    shadow_min_plate: float = field(default=8.0, metadata={"ge": 0})
+    open_size: int = field(default=3, metadata={"ge": 0})
+    close_size: int = field(default=1, metadata={"ge": 0})
+    max_hole_area: int = field(default=40, metadata={"ge": 0})
+    min_component_area: int = field(default=100, metadata={"ge": 0})
+    edge_threshold: float = field(default=40.0, metadata={"ge": 0})
+    edge_dilation: int = field(default=5, metadata={"ge": 0})
+    edge_blur: float = field(default=1.5, metadata={"ge": 0})
+    silhouette_blur: float = field(default=1.0, metadata={"ge": 0})
 
 
 class Observation(NamedTuple):
@@ -493,3 +499,59 @@ def observe(
     `silhouettes`), their maps, edge maps and `coverage_points` silhouette samples per view."""
     binary = silhouettes(seq, frame, config)
     return _observation(seq.images(frame), binary, config, coverage_points)
+
+
+# ------------------------------------------------------------------------- to the device (distortion-free)
+
+
+@functools.lru_cache(maxsize=16)
+def _undistort_maps(K: bytes, dist: bytes, size: tuple[int, int]):
+    K_, d_ = np.frombuffer(K).reshape(3, 3), np.frombuffer(dist)
+    return cv2.initUndistortRectifyMap(K_, d_, None, K_, size, cv2.CV_16SC2)
+
+
+def undistort_maps(maps: np.ndarray, cams: Cameras) -> np.ndarray:
+    """Resample per-view maps (C, H, W) to the distortion-free pinhole image of each camera (same K).
+
+    ``out[c][K x]`` is ``maps[c]`` at the distorted position of the normalised point ``x`` (bilinear), so
+    the fitness kernel reads the maps with the plain pinhole ``K x``. Pixels that see nothing of the
+    original image read 0.
+    """
+    maps = np.asarray(maps)
+    out = np.empty_like(maps)
+    for c in range(cams.n):
+        K = np.ascontiguousarray(cams.K[c], np.float64)
+        d = np.ascontiguousarray(cams.dist[c], np.float64)
+        if not np.any(d):
+            out[c] = maps[c]
+            continue
+        m1, m2 = _undistort_maps(K.tobytes(), d.tobytes(), tuple(int(v) for v in cams.image_size))
+        out[c] = cv2.remap(maps[c], m1, m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    return out
+
+
+def device_observations(observation: Observation, cams: Cameras) -> Observations:
+    """An :class:`apsojax.observe.Observation` (numpy) as the fitness's device arrays.
+
+    Distortion is removed here, once per frame on the host, so the kernel never applies it per sample: the
+    silhouette and edge maps are resampled to each camera's pinhole image (:func:`undistort_maps`), and the
+    coverage samples undistorted (``cv2.undistortPoints``) into the normalised coordinates the kernel
+    compares with projected cone axes.
+    """
+    import jax.numpy as jnp
+
+    from .fitness import Observations
+
+    pts = np.asarray(observation.coverage_points, np.float64)
+    norm = np.empty_like(pts)
+    for c in range(cams.n):
+        K = np.asarray(cams.K[c], np.float64)
+        d = np.asarray(cams.dist[c], np.float64)
+        norm[c] = cv2.undistortPoints(pts[c].reshape(-1, 1, 2), K, d).reshape(-1, 2)
+    valid = np.asarray(observation.coverage_valid, bool) & np.all(np.isfinite(norm), -1)
+    return Observations(
+        silhouette=jnp.asarray(undistort_maps(observation.silhouette, cams), jnp.uint8),
+        edges=jnp.asarray(undistort_maps(observation.edges, cams), jnp.uint8),
+        coverage_xy=jnp.asarray(np.where(valid[..., None], norm, 0.0), jnp.float32),
+        coverage_valid=jnp.asarray(valid),
+    )

@@ -22,10 +22,7 @@ from .adaptive import W0, W1, W2
 from .body import Body, BodyDims, joint_positions, segment_axes
 from .cameras import Cameras, project
 
-__all__ = [
-    "summarise", "comparison_table", "plot_error", "plot_inertia", "draw_model", "tile_views", "overlay_frames",
-    "overlay_run",
-]
+__all__ = ["plot_error", "plot_inertia", "draw_model", "tile_views", "overlay_frames", "overlay_run"]
 
 _CIRCLE_POINTS = 16  # points per cone end circle for the drawn outlines
 MODEL_COLOR = (0, 255, 0)  # BGR: the estimate
@@ -49,48 +46,6 @@ def _save(fig, path) -> Path:
     return path
 
 
-# ---------------------------------------------------------------------------------------------------- tables
-
-
-def summarise(result, truth) -> dict:
-    """The numbers a comparison reports for one `TrackResult` against `truth` (frames, 15, 3) aligned with
-    `result.frames`.
-
-    Errors are mean 15-joint distances (mm): `err_mean` ± `err_std` over every frame of every trial (as the
-    paper's Table 3), `err_trial_std` the spread of the per-trial means. `overlap` is 2 − fitness (Table 4).
-    `s_per_frame` is the wall time of one batched frame (all trials at once), the first frame left out when
-    there are more (it includes compilation).
-    """
-    err = np.asarray(result.errors(np.asarray(truth)), dtype=np.float64)  # (trials, frames)
-    overlap = 2.0 - np.asarray(result.fitness, dtype=np.float64)
-    sec = np.asarray(result.seconds, dtype=np.float64)
-    return dict(
-        trials=int(err.shape[0]), frames=int(err.shape[1]),
-        err_mean=float(err.mean()), err_std=float(err.std()), err_trial_std=float(err.mean(1).std()),
-        err_max=float(err.max()),
-        overlap_mean=float(overlap.mean()), overlap_std=float(overlap.std()),
-        evals_per_frame=float(np.mean(result.evaluations)),
-        repeats_per_frame=float(np.asarray(result.repeats).sum(-1).mean()),
-        s_per_frame=float(sec[1:].mean() if len(sec) > 1 else sec.mean()), s_first=float(sec[0]),
-    )  # fmt: skip
-
-
-def comparison_table(summaries: Mapping[str, dict]) -> str:
-    """A markdown table of :func:`summarise` results, one row per method (name -> summary)."""
-    lines = [
-        "| method | error mm (mean ± std) | std of trial means | worst frame mm | overlap | evals/frame | "
-        "APSO repeats/frame | s/frame (batch) |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
-    for name, s in summaries.items():
-        lines.append(
-            f"| {name.upper()} | {s['err_mean']:.1f} ± {s['err_std']:.1f} | {s['err_trial_std']:.1f} | "
-            f"{s['err_max']:.0f} | {s['overlap_mean']:.3f} ± {s['overlap_std']:.3f} | {s['evals_per_frame']:.0f} | "
-            f"{s['repeats_per_frame']:.2f} | {s['s_per_frame']:.3g} |"
-        )
-    return "\n".join(lines)
-
-
 # ----------------------------------------------------------------------------------------------------- plots
 
 
@@ -102,7 +57,7 @@ def plot_error(
 ) -> Path:
     """The paper's Fig. 3: per-frame mean joint error of each method, mean over trials with ± std shaded.
 
-    The legend gives each method's mean ± std over all frames and trials (as the paper's Table 3).
+    The legend gives each method's mean ± std across frames (over every frame of every trial).
 
     **Arguments:**
     - `errors_by_method`: method name -> (trials, frames) errors in mm (e.g. `TrackResult.errors`).
@@ -118,7 +73,7 @@ def plot_error(
             raise ValueError(f"{name}: errors have {err.shape[1]} frames, frames has {len(frames)}")
         mean, std = err.mean(0), err.std(0)
         color = _METHOD_COLORS.get(name.lower())
-        label = f"{name.upper()} ({err.mean():.1f} ± {err.std():.1f} mm, {err.shape[0]} trials)"
+        label = f"{name.upper()} ({err.mean():.1f} ± {err.std():.1f} mm, std across frames; {err.shape[0]} trials)"
         ax.plot(frames, mean, color=color, label=label, lw=1.5)
         ax.fill_between(frames, mean - std, mean + std, color=ax.lines[-1].get_color(), alpha=0.2, lw=0)
     ax.set_xlabel("frame")
@@ -147,7 +102,8 @@ def plot_inertia(
     **Arguments:**
     - `start_level`: (trials, frames, steps) integer levels (`TrackResult.start_level`).
     - `frames`: (frames,) sequence frame indices. `path`: the PNG to write. Returns it.
-    - `step_names`: labels of the steps (default: Table 2's names when there are 12 steps).
+    - `step_names`: labels of the steps (e.g. `Tracker.hierarchy.names`; default: Table 2's names when there
+      are 12 steps, else numbers).
     """
     from matplotlib.colors import BoundaryNorm, ListedColormap
 
@@ -159,9 +115,9 @@ def plot_inertia(
     frames = np.asarray(frames)
     n_steps = lv.shape[2]
     if step_names is None:
-        from .hierarchy import step_names as _names
+        from .hierarchy import TABLE2
 
-        step_names = _names(n_steps)
+        step_names = [s.name for s in TABLE2] if n_steps == len(TABLE2) else [str(i + 1) for i in range(n_steps)]
     w = np.asarray(levels, dtype=np.float64)[np.clip(lv, 0, len(levels) - 1)]  # (trials, frames, steps)
 
     fig = _figure((8, 2.2 + 0.22 * n_steps + 2.2))
@@ -388,30 +344,23 @@ def overlay_frames(
 
 
 def overlay_run(run_dir, seq, out_dir, *, trial: int = 0, mp4: bool = True) -> list[Path]:
-    """Overlays of one trial of a run directory written by ``apsojax track``.
+    """Overlays of one trial of a run folder written by ``apsojax track`` (read with
+    :func:`apsojax.results.read_run`, so a run still going or interrupted shows the frames it has).
 
-    Reads ``poses.npy`` (trials, frames, 31) and ``records.npz`` (its ``frames`` array: the sequence frame of
-    each column). The body is ``body.yaml`` of the run directory if there is one, else
-    ``BodyDims.from_joints`` of the sequence's ground truth at the run's start frame (``frames[0] - 1``, the
-    frame its initial pose came from; frame 0 if that is negative). Ground-truth joints, when the sequence has
-    them, are drawn too. Returns what :func:`overlay_frames` returns.
+    The body is ``body.yaml`` of the run folder if there is one, else ``BodyDims.from_joints`` of the
+    sequence's ground truth at the run's start frame (``frames[0] - 1``, the frame its initial pose came from;
+    frame 0 if that is negative). Ground-truth joints, when the sequence has them, are drawn too. Returns what
+    :func:`overlay_frames` returns.
     """
+    from .results import read_run
+
     run_dir = Path(run_dir)
-    poses_file, records_file = run_dir / "poses.npy", run_dir / "records.npz"
-    for p in (poses_file, records_file):
-        if not p.is_file():
-            raise FileNotFoundError(f"{p}: not found; is {run_dir} a run directory written by `apsojax track`?")
-    poses = np.load(poses_file)
-    with np.load(records_file) as rec:
-        if "frames" not in rec:
-            raise ValueError(f"{records_file}: has no 'frames' array (keys: {sorted(rec.files)})")
-        frames = np.asarray(rec["frames"]).reshape(-1)
-    if poses.ndim == 2:
-        poses = poses[None]
-    if poses.ndim != 3 or poses.shape[1:] != (len(frames), 31):
-        raise ValueError(f"{poses_file}: expected (trials, {len(frames)}, 31), got {poses.shape}")
+    res = read_run(run_dir).result
+    poses, frames = res.poses, res.frames
+    if len(frames) == 0:
+        raise ValueError(f"{run_dir}: no frames written yet")
     if not -poses.shape[0] <= trial < poses.shape[0]:
-        raise IndexError(f"trial {trial} out of range: {poses_file} holds {poses.shape[0]} trials")
+        raise IndexError(f"trial {trial} out of range: {run_dir} holds {poses.shape[0]} trials")
     gt = seq.ground_truth
     if (run_dir / "body.yaml").is_file():
         dims = BodyDims.from_yaml(run_dir / "body.yaml")
@@ -422,4 +371,3 @@ def overlay_run(run_dir, seq, out_dir, *, trial: int = 0, mp4: bool = True) -> l
     body = Body.create(dims, up=seq.up)
     truth = None if gt is None else np.asarray(gt)[frames]
     return overlay_frames(seq, body, seq.cameras, poses[trial], frames, out_dir, truth=truth, mp4=mp4)
-

@@ -37,7 +37,6 @@ import argparse
 import dataclasses
 import json
 import statistics
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -50,17 +49,19 @@ HERE = Path(__file__).resolve().parent
 if str(HERE) not in sys.path:  # the sibling experiment modules, whether run as a script or imported
     sys.path.insert(0, str(HERE))
 
-import bench_fitness  # noqa: E402
 import floor  # noqa: E402
 import numpy_hpso  # noqa: E402
 import pyswarms_hpso  # noqa: E402
 from bench_fitness import swarm_around, time_calls  # noqa: E402
 
+sys.path.insert(0, str(HERE.parent / "tests"))
+from helpers import count_compiles, frame_compiles  # noqa: E402  (JAX's compile log, by function name)
+
 import apsojax  # noqa: E402
-from apsojax import track  # noqa: E402
 from apsojax.cameras import Cameras  # noqa: E402
 from apsojax.fitness import FitnessConfig, Observations, evaluate, make_model  # noqa: E402
-from apsojax.track import Tracker, TrackerConfig  # noqa: E402
+from apsojax.results import git_commit, machine  # noqa: E402
+from apsojax import Tracker, TrackerConfig  # noqa: E402
 
 SEED = 0
 FRAME = 1  # observations of this frame; the search of sections 2-4 starts from the IK of frame 0
@@ -134,17 +135,6 @@ def log(msg: str) -> None:
     print(f"  [{time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
 
 
-def git_commit() -> str:
-    try:
-        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=HERE, capture_output=True, text=True,
-                             check=True).stdout.strip()  # fmt: skip
-        dirty = subprocess.run(["git", "status", "--porcelain", "--", "apsojax"], cwd=HERE.parent,
-                               capture_output=True, text=True).stdout.strip()  # fmt: skip
-        return rev + (" (apsojax/ has uncommitted changes)" if dirty else "")
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
 def fmt(x: float, digits: int = 3) -> str:
     """Numbers for tables: thousands separators for big ones, ``digits`` significant figures for small."""
     if x is None or (isinstance(x, float) and not np.isfinite(x)):
@@ -188,27 +178,27 @@ class Bench:
         return Tracker(self.seq.cameras, self.tracker.dims, cfg, up=self.seq.up)
 
     def run(self, tracker: Tracker, trials: int, frames: int, batch: bool = True):
-        """`Tracker.run` over frames 1..frames; asserts the frame program traced once iff this
+        """`Tracker.run` over frames 1..frames; asserts the frame program compiled once iff this
         (configuration, trials per call) is new, and never per frame."""
         key = (tracker.config, trials if batch else 1)
-        before = track.TRACE_COUNT["frame"]
-        r = tracker.run(self.seq, self.pose0, trials=trials, seed=SEED, stop=frames + 1, progress=False,
-                        batch=batch)  # fmt: skip
-        traces = track.TRACE_COUNT["frame"] - before
+        with count_compiles() as counts:
+            r = tracker.run(self.seq, self.pose0, trials=trials, seed=SEED, stop=frames + 1, progress=False,
+                            batch=batch)  # fmt: skip
+        traces = frame_compiles(counts)
         expected = 0 if key in self.traced else 1
-        assert traces == expected, (f"frame program traced {traces} times over {frames} frames for "
+        assert traces == expected, (f"frame program compiled {traces} times over {frames} frames for "
                                     f"{tracker.config.method}/{trials} trials, expected {expected}")  # fmt: skip
         self.traced.add(key)
         return r, traces
 
     def step_traced(self, tracker: Tracker, fn):
-        """Run ``fn`` (calls of ``tracker.step`` with one trial) and check the trace count the same way."""
+        """Run ``fn`` (calls of ``tracker.step`` with one trial) and check the compile count the same way."""
         key = (tracker.config, 1)
-        before = track.TRACE_COUNT["frame"]
-        out = fn()
-        traces = track.TRACE_COUNT["frame"] - before
+        with count_compiles() as counts:
+            out = fn()
+        traces = frame_compiles(counts)
         expected = 0 if key in self.traced else 1
-        assert traces == expected, f"frame program traced {traces} times, expected {expected}"
+        assert traces == expected, f"frame program compiled {traces} times, expected {expected}"
         self.traced.add(key)
         return out
 
@@ -236,7 +226,7 @@ def fitness_rate(b: Bench, cfg: FitnessConfig, n: int, cams=None, obs=None) -> d
     assert obs.coverage_xy.shape[1] == cfg.coverage_points, "observations sampled for another coverage count"
     model = make_model(b.tracker.body, cfg)
     check_layout(cfg, model)
-    poses = swarm_around(b.pose_gt, n, jax.random.PRNGKey(SEED))
+    poses = swarm_around(b.pose_gt, n, jax.random.key(SEED))
     r = timed(lambda: evaluate(model, cams, obs, poses, None, cfg), b.s)
     f = np.asarray(r.pop("value"))
     assert f.shape == (n,) and np.all(np.isfinite(f)), "fitness must be finite for every particle"
@@ -329,7 +319,7 @@ def section_frames(b: Bench, rep: Report) -> None:
         f"`Tracker.run`, 1 trial, frames 1..{K} from the IK pose of frame 0, default configuration "
         "(symmetric silhouette, 2d sampler, placed scoring, 10 particles). s/frame = median over frames 2.."
         f"{K} (the first includes compilation); compile s = first frame − that median. `traces` = increase of "
-        "`apsojax.track.TRACE_COUNT['frame']` over the run (asserted: 1 for a new configuration, never per "
+        "compilations of the frame program over the run (JAX's compile log, `tests/helpers.count_compiles`) (asserted: 1 for a new configuration, never per "
         "frame).", "")
     rows, raw = [], {}
     for method in ("hpso", "apso"):
@@ -618,14 +608,14 @@ def main(argv=None) -> int:
     cmd = "python experiments/bench.py " + " ".join(argv if argv is not None else sys.argv[1:])
     rep("# apsojax benchmark" + (" (--quick)" if s.quick else ""), "",
         f"`{cmd.strip()}`", "",
-        f"- Machine: {bench_fitness.machine()}.",
+        f"- Machine: {machine()}.",
         f"- Git commit: {git_commit()}.",
         f"- Sequence: {b.seq.name} (`apsojax.EXAMPLE`), {b.seq.cameras.n} views "
         f"{b.seq.cameras.width}×{b.seq.cameras.height}, observations of frame {FRAME}.",
         "- Timing: median of repeated calls after a warm-up (compiling) call, each followed by "
         f"`jax.block_until_ready`; evaluate() rows repeat ≥{s.min_repeats} times and ≥{s.min_seconds} s.", "")
     rep.data["settings"] = dataclasses.asdict(s)
-    rep.data["machine"] = bench_fitness.machine()
+    rep.data["machine"] = machine()
     rep.data["commit"] = git_commit()
     png = a.out.with_suffix(".png")
     sections = {1: lambda: section_fitness(b, rep), 2: lambda: section_frames(b, rep),

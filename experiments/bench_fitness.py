@@ -15,8 +15,6 @@ after each call; the table shows the median call time over the repeats (at least
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import statistics
 import time
 from pathlib import Path
@@ -28,8 +26,9 @@ import numpy as np
 from apsojax.fitness import FitnessConfig, evaluate
 from apsojax.hierarchy import hpso_hierarchy
 from apsojax.ik import initial_pose
+from apsojax.results import git_commit, machine
 from apsojax.sequence import load_sequence
-from apsojax.track import Tracker, TrackerConfig
+from apsojax import Tracker, TrackerConfig
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "apsojax" / "data" / "example_walk"
 CONFIGS = {
@@ -38,25 +37,6 @@ CONFIGS = {
     "3d sampler (symmetric, 3d)": FitnessConfig(sampler="3d"),
 }
 SEED = 0
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.lower().startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
-def machine() -> str:
-    dev = jax.devices()[0]
-    cores = os.cpu_count()
-    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else cores
-    load = ", load average %.2f %.2f %.2f" % os.getloadavg() if hasattr(os, "getloadavg") else ""
-    return (f"{cpu_model()}, {cores} cores ({usable} usable){load}; jax {jax.__version__}, "
-            f"device {dev.platform}:{dev.device_kind}")  # fmt: skip
 
 
 def samples(cfg: FitnessConfig, model) -> tuple[int, int, int]:
@@ -106,7 +86,7 @@ def main():
         tracker = Tracker.for_sequence(seq, TrackerConfig(fitness=fcfg), calibrate=False)
         obs = tracker.observations(seq, 0)
         for n in args.swarms:
-            poses = swarm_around(pose0, n, jax.random.PRNGKey(SEED))
+            poses = swarm_around(pose0, n, jax.random.key(SEED))
             fn = lambda: evaluate(tracker.model, tracker.cameras, obs, poses, None, fcfg)  # noqa: E731
             compile_s, times, f = time_calls(fn, args.min_seconds)
             assert f.shape == (n,) and np.all(np.isfinite(f)), "fitness must be finite for every particle"
@@ -117,7 +97,7 @@ def main():
 
     print(f"\nSequence {seq.name}: {seq.cameras.n} views, observations of frame 0 (Tracker.observations, no radius "
           f"calibration); poses uniform in the HPSO search box around the frame-0 pelvis (seed {SEED}).")
-    print(f"Machine: {machine()}.")
+    print(f"Machine: {machine()}; commit {git_commit()}.")
     print("Timing: `apsojax.fitness.evaluate` (eqx.filter_jit, whole-body scoring) compiled once by a first call "
           "(column 'compile s', which includes that call), then repeated calls each followed by "
           "jax.block_until_ready; median over the repeats.\n")

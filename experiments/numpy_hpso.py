@@ -101,7 +101,6 @@ class NpPSO(NamedTuple):
     inertia_stop: float = 0.1
     vmax_fraction: float = math.inf
     range_scale: float = 1.0
-    range_power: float = 1.0
     bound_factor: float = 2.0  # TrackerParams.bound_factor
 
 
@@ -134,7 +133,7 @@ def params_to_numpy(params) -> NpPSO:
     vmax = np.asarray(p.vmax_fraction)
     return NpPSO(float(p.c1), float(p.c2), float(params.hpso_inertia), float(p.delta_alpha), float(p.inertia_stop),
                  float(vmax) if vmax.ndim == 0 else vmax.astype(F32), float(params.range_scale),
-                 float(params.range_power), float(params.bound_factor))  # fmt: skip
+                 float(params.bound_factor))  # fmt: skip
 
 
 class Problem(NamedTuple):
@@ -157,7 +156,7 @@ def load_problem(frame: int = 1, seq=None) -> Problem:
     import apsojax
     from apsojax.hierarchy import hpso_hierarchy
     from apsojax.sequence import load_sequence
-    from apsojax.track import Tracker, TrackerConfig
+    from apsojax import Tracker, TrackerConfig
 
     seq = load_sequence(apsojax.EXAMPLE) if seq is None else seq
     tr = Tracker.for_sequence(seq, TrackerConfig(method="hpso"), calibrate=False)
@@ -251,7 +250,7 @@ def _points(v: _Views, u, side):
 
 def _sample(c: NpCams, maps: np.ndarray, qx, qy, ok):
     """Nearest-pixel map values in [0, 1] at normalised points (N, C, S, M) through the pinhole K (the maps
-    are distortion-free, see `apsojax.track.undistort_maps`); 0 off the image / not ``ok``."""
+    are distortion-free, see `apsojax.observe.undistort_maps`); 0 off the image / not ``ok``."""
     sh = (1, -1, 1, 1)
     fx, s, cx, fy, cy = (a.reshape(sh) for a in (c.K[:, 0, 0], c.K[:, 0, 1], c.K[:, 0, 2], c.K[:, 1, 1], c.K[:, 1, 2]))
     u, v = fx * qx + s * qy + cx, fy * qy + cy
@@ -337,7 +336,7 @@ def step_setup(model_np: NpModel, hier_np: NpHierarchy, pso_np: NpPSO, k: int, p
     valid = hier_np.dof_valid[k]
     dofs = hier_np.dof_index[k][valid]
     A = pso_np.inertia_start
-    half = hier_np.half_range[k][valid] * F32(pso_np.range_scale * (A / 2.0) ** pso_np.range_power)
+    half = hier_np.half_range[k][valid] * F32(pso_np.range_scale * (A / 2.0))
     start = np.asarray(pose, F32)[dofs]
     reach = np.where(half > 0, F32(pso_np.bound_factor) * half, F32(0.0)).astype(F32)
     lower = np.maximum(model_np.limits[dofs, 0], start - reach)

@@ -1,4 +1,4 @@
-"""Helpers shared by tests: counting XLA compilations of named jitted functions."""
+"""Helpers shared by tests: counting XLA compilations of named jitted functions; a reference FK."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ import logging
 import re
 
 import jax
+import jax.numpy as jnp
 
 _COMPILED = re.compile(r"Finished XLA compilation of jit\((\w+)\)")
 
@@ -45,3 +46,22 @@ def count_compiles():
 def frame_compiles(counts) -> int:
     """Compilations of the frame program (batched, sharded or chunked)."""
     return sum(v for k, v in counts.items() if k.startswith("_frame_"))
+
+
+def fk_chained(body, pose):
+    """The node-by-node reference of :func:`apsojax.body.fk` (tests compare the two)."""
+    from apsojax.body import NODES, _local_rotations
+
+    pose = jnp.asarray(pose, dtype=jnp.float32)
+    local = _local_rotations(pose)
+    Rw: list = [None] * len(NODES)
+    tw: list = [None] * len(NODES)
+    for k, node in enumerate(NODES):
+        if node.parent < 0:
+            Rw[k] = body.base @ body.rest[k] @ local[k]
+            tw[k] = pose[0:3] + body.base @ body.offsets[k]
+        else:
+            p = node.parent
+            Rw[k] = Rw[p] @ body.rest[k] @ local[k]
+            tw[k] = tw[p] + Rw[p] @ body.offsets[k]
+    return jnp.stack(Rw), jnp.stack(tw)

@@ -10,7 +10,7 @@ import pytest
 
 from apsojax import adaptive
 from apsojax.adaptive import Thresholds, ThresholdError, default_thresholds, next_level, should_repeat
-from apsojax.hierarchy import step_names
+from apsojax.hierarchy import hpso_hierarchy
 
 TAU0, TAU1 = 1.2, 1.5
 
@@ -59,19 +59,59 @@ def test_should_repeat_only_below_tau1_and_below_top_level():
             assert bool(should_repeat(jnp.float32(qq), TAU1, jnp.int32(level))) == (qq < TAU1 and level < 2)
 
 
+# A toy step: the search at level L finds the fitness FITNESS[L] (quality 2 − f) at position x = centre + L + 1,
+# costing 10 × (L + 1) evaluations; the real loop (adaptive.search_with_repeats) runs on it under jit and vmap.
+def _toy_search(fitness_by_level, results=(0, 0, 0)):
+    table = jnp.asarray(fitness_by_level, jnp.float32)
+    codes = jnp.asarray(results, jnp.int32)
+
+    def search(level, centre, key):
+        noise = jax.random.uniform(key, centre.shape) * 1e-3  # keys differ per repeat
+        return adaptive.Search(centre + level + 1.0 + noise, table[level], 10 * (level + 1), codes[level])
+
+    return search
+
+
+def _repeat(fitness_by_level, level0=0, results=(0, 0, 0)):
+    run = jax.jit(lambda lv: adaptive.search_with_repeats(_toy_search(fitness_by_level, results), jnp.zeros(2), lv,
+                                                          jnp.float32(TAU1), jax.random.key(0)))  # fmt: skip
+    best, repeats = run(jnp.int32(level0))
+    return best, int(repeats)
+
+
 def test_repeat_loop_ends_at_good_estimate_or_top_level():
-    """§6.1 as a loop: the level rises one step per repeat until the estimate is good or the level is w2."""
+    """§6.1 as the real loop: the level rises one step per repeat until the estimate is good or the level is w2;
+    every search's evaluations count, the best estimate over the repeats is kept."""
+    q = lambda *qs: [2.0 - x for x in qs]  # noqa: E731  qualities -> fitness
+    best, rep = _repeat(q(2.0, 0.0, 0.0))  # good at once: no repeat
+    assert rep == 0 and int(best.evaluations) == 10
+    best, rep = _repeat(q(1.3, 1.6, 0.0))  # average, then good
+    assert rep == 1 and int(best.evaluations) == 10 + 20
+    np.testing.assert_allclose(best.f, 2.0 - 1.6)
+    assert float(best.x[0]) > 1.5  # the second search's estimate (it started from the first one's)
+    best, rep = _repeat(q(0.0, 1.0, 0.5))  # never good: stops at the top level, keeps the best (level 1)
+    assert rep == 2 and int(best.evaluations) == 10 + 20 + 30
+    np.testing.assert_allclose(best.f, 2.0 - 1.0)
+    best, rep = _repeat(q(0.0, 0.0, 2.0))
+    assert rep == 2 and float(best.f) == 0.0
+    best, rep = _repeat(q(0.0, 0.0, 0.0), level0=2)  # already at the top: no repeat whatever the quality
+    assert rep == 0 and int(best.evaluations) == 30
+    _, rep = _repeat(q(1.3, 1.3, 1.3), level0=1)
+    assert rep == 1
 
-    def run(qualities_by_level):
-        level = 0
-        while bool(should_repeat(jnp.float32(qualities_by_level[level]), TAU1, jnp.int32(level))):
-            level += 1
-        return level
 
-    assert run([2.0, 0.0, 0.0]) == 0  # good at once: no repeat
-    assert run([1.3, 1.6, 0.0]) == 1  # average, then good
-    assert run([0.0, 1.0, 0.5]) == 2  # never good: stops at the top level
-    assert run([0.0, 0.0, 2.0]) == 2
+def test_repeat_loop_keeps_the_worst_result_code_and_vmaps():
+    best, _ = _repeat([2.0 - 1.0, 2.0 - 1.0, 0.0], results=(0, 1, 0))  # the second search was cut short
+    assert int(best.result) == 1
+    fits = jnp.asarray([[0.0, 0.0, 0.0], [1.0, 0.2, 0.0], [2.0, 2.0, 2.0]], jnp.float32)  # trials × levels
+
+    def one(f):
+        search = lambda lv, c, k: adaptive.Search(c + lv, f[lv], jnp.int32(1), jnp.int32(0))  # noqa: E731
+        return adaptive.search_with_repeats(search, jnp.zeros(1), jnp.int32(0), jnp.float32(TAU1), jax.random.key(1))
+
+    best, reps = jax.jit(jax.vmap(one))(fits)
+    np.testing.assert_array_equal(np.asarray(reps), [0, 1, 2])
+    np.testing.assert_array_equal(np.asarray(best.evaluations), [1, 2, 3])
 
 
 # --- §6.2: thresholds from ground-truth qualities ---------------------------------------------------------
@@ -160,12 +200,12 @@ def test_missing_threshold_file_names_the_file(tmp_path):
 def test_bundled_defaults_load_with_12_steps(silhouette, scoring):
     th = default_thresholds(silhouette, scoring)
     assert len(th.tau0) == len(th.tau1) == 12
-    assert th.steps == step_names(12)
+    assert th.steps == hpso_hierarchy().names
     assert all(a <= b for a, b in zip(th.tau0, th.tau1))
     assert all(np.isfinite(th.tau0)) and all(np.isfinite(th.tau1))
     assert all(t <= 2.0 for t in th.tau1)  # quality = 2 − fitness is at most 2
     # the file records which scoring it was derived for (the bands differ per step even for "whole": later
-    # steps' DOFs are scored at the previous frame's ground truth, see track.step_qualities)
+    # steps' DOFs are scored at the previous frame's ground truth, see adaptive.step_qualities)
     assert f"silhouette={silhouette}" in th.source and f"scoring={scoring}" in th.source
 
 

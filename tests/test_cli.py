@@ -7,7 +7,6 @@ truth, to keep the IK compilation out of this file's time; the `track` default (
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import shutil
 
@@ -15,11 +14,13 @@ import numpy as np
 import pytest
 import yaml
 
-from apsojax.cli import bootstrap_difference, main
-from apsojax.config import load_config
-from apsojax import track
+from helpers import count_compiles, frame_compiles
+
+from apsojax import FrameRecord, Tracker, TrackResult
 from apsojax.body import BodyDims
-from apsojax.track import FrameRecord
+from apsojax.cli import main
+from apsojax.config import load_config
+from apsojax.results import read_run
 
 TINY = """\
 tracker: {n_particles: 4}
@@ -96,21 +97,29 @@ def test_track_writes_every_file(run_dir, example_path, files):
     poses = np.load(run_dir / "poses.npy")
     assert joints.shape == (2, 2, 15, 3) and poses.shape == (2, 2, 31)
     assert np.all(np.isfinite(joints)) and np.all(np.isfinite(poses))
-    rec = np.load(run_dir / "records.npz")
-    assert set(FrameRecord._fields) | {"frames", "seconds"} <= set(rec.files)
-    assert rec["frames"].tolist() == [1, 2] and rec["quality"].shape == (2, 2, 12) and rec["seconds"].shape == (2,)
-    np.testing.assert_array_equal(rec["joints"], joints)
+    run = read_run(run_dir)
+    assert [f for f in FrameRecord._fields if f != "pose"] == list(TrackResult._fields[1:8])  # one name per field
+    res = run.result
+    assert res.frames.tolist() == [1, 2] and res.quality.shape == (2, 2, 12) and res.seconds.shape == (2,)
+    assert res.result.shape == (2, 2, 12) and set(np.unique(res.result)) <= {0, 1}
+    np.testing.assert_array_equal(res.joints, joints)
 
-    s = json.loads((run_dir / "summary.json").read_text())
+    text = (run_dir / "summary.json").read_text()
+    s = json.loads(text, parse_constant=lambda c: pytest.fail(f"summary.json is not strict JSON: {c}"))
     assert s["status"] == "complete" and s["method"] == "apso" and s["trials"] == 2 and s["seed"] == 3
-    assert s["frames"] == [1, 2] and len(s["per_trial"]) == 2
-    assert np.isfinite(s["overall"]["mean_joint_error_mm"]) and s["overall"]["mean_joint_error_mm"] > 0
+    assert s["frames_written"] == s["frames_total"] == 2 and run.summary == s["summary"]
+    summ = s["summary"]
+    assert (summ["first_frame"], summ["last_frame"]) == (1, 2) and len(summ["per_trial"]) == 2
+    assert np.isfinite(summ["error_mm"]["mean"]) and summ["error_mm"]["mean"] > 0
     truth = np.load(example_path / "ground_truth" / "joints.npy")[[1, 2]]
-    want = np.linalg.norm(joints - truth, axis=-1).mean(-1).mean(1)
-    np.testing.assert_allclose([t["mean_joint_error_mm"] for t in s["per_trial"]], want, rtol=1e-5)
-    for k in ("mean_quality", "evaluations_per_frame", "seconds_per_frame"):
-        assert s["overall"][k] > 0
-    assert s["apsojax_version"] and s["machine"] and s["config"]["tracker"]["n_particles"] == 4
+    err = np.linalg.norm(joints - truth, axis=-1).mean(-1)
+    np.testing.assert_allclose([t["error_mm"]["mean"] for t in summ["per_trial"]], err.mean(1), rtol=1e-5)
+    np.testing.assert_allclose(summ["error_mm"]["std_across_trials"], err.mean(1).std(), rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(summ["error_mm"]["std_across_frames"], err.std(), rtol=1e-4)
+    for k in ("evaluations_per_frame", "seconds_per_frame"):
+        assert summ[k] > 0
+    assert summ["overlap"]["mean"] > 0 and summ["truncated_per_frame"] >= 0
+    assert s["apsojax_version"] and s["machine"] and s["commit"] and s["config"]["tracker"]["n_particles"] == 4
 
     rows = (run_dir / "summary.csv").read_text().splitlines()
     assert rows[0].startswith("trial,") and len(rows) == 3
@@ -119,8 +128,6 @@ def test_track_writes_every_file(run_dir, example_path, files):
 
 
 def test_track_keeps_what_was_computed_when_interrupted(run_dir, example_path, files, monkeypatch, capsys):
-    from apsojax.track import Tracker
-
     real = Tracker.observations
 
     def failing(self, seq, frame):
@@ -133,9 +140,10 @@ def test_track_keeps_what_was_computed_when_interrupted(run_dir, example_path, f
     rc = main(_track_args(example_path, files, out))
     line = _one_error_line(capsys, rc)
     assert "interrupted after 1 of 2 frames" in line and "disk on fire" in line
-    s = json.loads((out / "summary.json").read_text())
-    assert s["status"].startswith("interrupted: RuntimeError: disk on fire")
-    assert np.load(out / "joints.npy").shape == (2, 1, 15, 3) and s["frames"] == [1]
+    run = read_run(out)
+    assert run.info["status"].startswith("interrupted: RuntimeError: disk on fire")
+    assert run.info["frames_written"] == 1 and run.summary["frames"] == 1 and run.result.frames.tolist() == [1]
+    assert np.load(out / "joints.npy").shape == (2, 1, 15, 3)
 
 
 # ---------------------------------------------------------------------------------------------- error paths
@@ -208,38 +216,30 @@ def test_debug_shows_the_traceback(tmp_path):
 # ------------------------------------------------------------------------------------------------- compare
 
 
-def test_bootstrap_difference_brackets_the_difference():
-    rng = np.random.default_rng(0)
-    d, lo, hi = bootstrap_difference([10.0, 11.0, 12.0], [20.0, 21.0, 22.0], 500, rng)
-    assert d == -10.0 and lo <= d <= hi < 0
-    d, lo, hi = bootstrap_difference([1.0, 3.0], [2.0, 2.0], 500, rng)
-    assert lo <= 0.0 <= hi
-
-
 def test_compare_prints_both_methods_and_a_ci(run_dir, example_path, files, capsys):
     out = files / "compare"
     argv = ["compare", str(example_path), "--trials", "2", "--config", str(files / "tiny.yaml"), "--frames", "0:3",
             "--init-pose", str(files / "pose.yaml"), "--bootstrap", "200", "--out", str(out)]  # fmt: skip
-    traces = track.TRACE_COUNT["frame"]
-    assert main(argv) == 0
+    with count_compiles() as counts:
+        assert main(argv) == 0
     # all trials of a method in one compiled program, for every frame; APSO's is the `track` run's, so only
     # HPSO's can be new (none is when tests/test_track.py, which shares this configuration, ran first)
-    assert track.TRACE_COUNT["frame"] - traces <= 1
+    assert frame_compiles(counts) <= 1
     text = capsys.readouterr().out
+    assert "| error mm (mean ± std across trials) |" in text.splitlines()[0]
     rows = [line for line in text.splitlines() if line.startswith("| example_walk")]
     assert len(rows) == 2 and "| HPSO |" in rows[0] and "| APSO |" in rows[1]
     assert "APSO − HPSO mean joint error" in text and "95% bootstrap CI" in text and "0 is" in text
     doc = json.loads((out / "compare.json").read_text())
     assert [r["method"] for r in doc["rows"]] == ["hpso", "apso"]
-    assert all(np.isfinite(r["mean_joint_error_mm"]) for r in doc["rows"])
+    assert all(np.isfinite(r["summary"]["error_mm"]["mean"]) for r in doc["rows"])
     assert {c["quantity"] for c in doc["bootstrap"]} == {"mean joint error", "evaluations per frame"}
     assert (out / "compare.md").read_text().startswith("| sequence |")
 
 
-# ------------------------------------------------------------------------------- render and overlay (optional)
+# ---------------------------------------------------------------------------------------- render and overlay
 
 
-@pytest.mark.skipif(importlib.util.find_spec("apsojax.synth") is None, reason="apsojax.synth not written yet")
 def test_render_bad_bvh(tmp_path, capsys):
     bvh = tmp_path / "bad.bvh"
     bvh.write_text("HIERARCHY\nROOT Hips\n{\n")
@@ -247,7 +247,6 @@ def test_render_bad_bvh(tmp_path, capsys):
     assert "bad.bvh" in line
 
 
-@pytest.mark.skipif(importlib.util.find_spec("apsojax.viz") is None, reason="apsojax.viz not written yet")
 def test_overlay(run_dir, example_path, tmp_path):
     out = tmp_path / "overlay"
     assert main(["overlay", str(run_dir), "--sequence", str(example_path), "--out", str(out), "--no-mp4"]) == 0

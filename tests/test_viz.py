@@ -124,18 +124,21 @@ def test_overlay_frames_skips_mp4_when_writer_fails(scene, tmp_path, monkeypatch
 
 
 def test_overlay_run_reads_a_run_directory(scene, tmp_path):
+    from apsojax.results import RunWriter
+
     seq, body, cams, poses = scene
     run = tmp_path / "run"
-    run.mkdir()
-    frames = np.arange(1, FRAMES)
-    np.save(run / "poses.npy", np.stack([poses[1:], poses[1:] + 10.0]))  # (trials, frames, 31)
-    np.savez(run / "records.npz", frames=frames, fitness=np.zeros((2, len(frames))))
-    BodyDims().to_yaml(run / "body.yaml")
+    with RunWriter(run, FRAMES - 1, body=BodyDims()) as w:
+        for f in range(1, FRAMES):
+            pose = np.stack([poses[f], poses[f] + 10.0])  # two trials
+            joints = np.stack([np.asarray(joint_positions(body, p)) for p in pose])
+            ones = np.ones((2, 12), np.int32)
+            w.append(f, (pose, joints, np.zeros(2), ones, ones, ones, np.ones(2, np.int32), 0 * ones), 0.1)
     files = viz.overlay_run(run, seq, tmp_path / "out", trial=1, mp4=False)
     assert [f.name for f in files] == ["frame_000001.png", "frame_000002.png"]
     (run / "body.yaml").unlink()  # now estimated from the ground truth at the start frame
     assert len(viz.overlay_run(run, seq, tmp_path / "out2", mp4=False)) == 2
     with pytest.raises(IndexError):
         viz.overlay_run(run, seq, tmp_path / "out3", trial=2)
-    with pytest.raises(FileNotFoundError, match="poses.npy"):
+    with pytest.raises(FileNotFoundError, match="summary.json"):
         viz.overlay_run(tmp_path, seq, tmp_path / "out4")
