@@ -19,20 +19,15 @@ import dataclasses
 import datetime
 import json
 import os
-import platform
 import sys
 import time
 from pathlib import Path
 
-import jax
 import numpy as np
 
-from apsojax import viz
-from apsojax.adaptive import Thresholds
-from apsojax.fitness import FitnessConfig
-from apsojax.sequence import load_sequence
+from apsojax import FitnessConfig, Thresholds, Tracker, TrackerConfig, derive_thresholds, load_sequence, viz
+from apsojax.results import git_commit, machine, summarise, table, write_json
 from apsojax.synth import sequence_from_bvh
-from apsojax.track import Tracker, TrackerConfig, derive_thresholds
 
 ROOT = Path(__file__).resolve().parents[1]
 CMU = ROOT / "apsojax" / "data" / "cmu"
@@ -50,12 +45,6 @@ PAPER = {
     "lee_walk": {"hpso": (52.5, 11.7), "apso": (50.8, 10.4), "time_min": {"hpso": 95, "apso": 65}},
     "overlap": {"jon walk": (1.38, 1.39), "tony kick": (1.29, 1.31), "tony punch": (1.32, 1.34)},
 }
-
-
-def machine() -> str:
-    dev = jax.devices()[0]
-    return (f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPU cores, {dev.platform}: "
-            f"{dev.device_kind}, jax {jax.__version__}, Python {platform.python_version()}")  # fmt: skip
 
 
 # NOTE: "low" clutter, as in the bundled example. Measured with the renderer's first palette (dark trousers):
@@ -89,24 +78,26 @@ def _pct_change(a: float, b: float) -> float:
 
 
 def comparison_paragraph(summaries: dict[str, dict[str, dict]]) -> str:
-    """What our numbers say next to the paper's."""
+    """What our numbers say next to the paper's (`apsojax.results.summarise` per sequence and method)."""
     out = []
     pw = PAPER["lee_walk"]
     paper_saving = -_pct_change(pw["time_min"]["apso"], pw["time_min"]["hpso"])
     if "walk" in summaries and {"hpso", "apso"} <= set(summaries["walk"]):
-        h, a = summaries["walk"]["hpso"], summaries["walk"]["apso"]
+        h, a = summaries["walk"]["hpso"]["error_mm"], summaries["walk"]["apso"]["error_mm"]
         out.append(
-            f"On the walk, HPSO's mean error is {h['err_mean']:.1f} ± {h['err_std']:.1f} mm and APSO's "
-            f"{a['err_mean']:.1f} ± {a['err_std']:.1f} mm (paper, Lee walk at 30 fps: HPSO {pw['hpso'][0]} ± "
-            f"{pw['hpso'][1]} mm, APSO {pw['apso'][0]} ± {pw['apso'][1]} mm)."
+            f"On the walk, HPSO's mean error is {h['mean']:.1f} ± {h['std_across_frames']:.1f} mm and APSO's "
+            f"{a['mean']:.1f} ± {a['std_across_frames']:.1f} mm (± the std across frames, over every frame of every "
+            f"trial; paper, Lee walk at 30 fps: HPSO {pw['hpso'][0]} ± {pw['hpso'][1]} mm, APSO {pw['apso'][0]} ± "
+            f"{pw['apso'][1]} mm)."
         )
     savings = []
     for name, s in summaries.items():
         if {"hpso", "apso"} <= set(s):
+            a, h = s["apso"], s["hpso"]
             savings.append(
-                f"{name}: time per frame {_pct_change(s['apso']['s_per_frame'], s['hpso']['s_per_frame']):+.0f}%, "
-                f"evaluations {_pct_change(s['apso']['evals_per_frame'], s['hpso']['evals_per_frame']):+.0f}%, "
-                f"error {s['apso']['err_mean'] - s['hpso']['err_mean']:+.1f} mm"
+                f"{name}: time per frame {_pct_change(a['seconds_per_frame'], h['seconds_per_frame']):+.0f}%, "
+                f"evaluations {_pct_change(a['evaluations_per_frame'], h['evaluations_per_frame']):+.0f}%, "
+                f"error {a['error_mm']['mean'] - h['error_mm']['mean']:+.1f} mm"
             )
     if savings:
         out.append(
@@ -114,7 +105,7 @@ def comparison_paragraph(summaries: dict[str, dict[str, dict]]) -> str:
             f"{paper_saving:.0f}% less time on the Lee walk (1 h 35 min vs 1 h 05 min for 5 trials) and 7–17% "
             "on the Surrey sequences (Table 4), with the same or slightly better accuracy."
         )
-    overlaps = [f"{name} {m.upper()} {s[m]['overlap_mean']:.2f}" for name, s in summaries.items() for m in s]
+    overlaps = [f"{name} {m.upper()} {s[m]['overlap']['mean']:.2f}" for name, s in summaries.items() for m in s]
     if overlaps:
         lo, hi = min(v[0] for v in PAPER["overlap"].values()), max(v[1] for v in PAPER["overlap"].values())
         out.append(
@@ -171,6 +162,7 @@ def main(argv=None):
             walk_thresholds.to_yaml(cached)
 
     summaries: dict[str, dict[str, dict]] = {}
+    walls: dict[tuple[str, str], float] = {}
     figures: dict[str, list[Path]] = {}
     for name, seq in seqs.items():
         thresholds: Thresholds | None = None
@@ -183,10 +175,10 @@ def main(argv=None):
         for method in args.methods:
             res, wall = run_method(seq, method, base, thresholds, args.trials, args.seed, progress)
             results[method] = res
-            s = viz.summarise(res, np.asarray(seq.ground_truth)[res.frames])
-            s.update(wall_s=wall, sequence=name, method=method)
+            s = summarise(res, np.asarray(seq.ground_truth)[res.frames])
             summaries.setdefault(name, {})[method] = s
-            print(json.dumps(s), flush=True)
+            walls[name, method] = wall
+            print(json.dumps({"sequence": name, "method": method, "error_mm": s["error_mm"]}), flush=True)
         truth = np.asarray(seq.ground_truth)[results[args.methods[0]].frames]
         errors = {m: r.errors(truth) for m, r in results.items()}
         frames = results[args.methods[0]].frames
@@ -199,7 +191,9 @@ def main(argv=None):
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(report(args, seqs, summaries, figures, out, total, walk_thresholds), encoding="utf-8")
     if args.json:
-        args.json.write_text(json.dumps([s for per in summaries.values() for s in per.values()], indent=1))
+        rows = [{"sequence": n, "method": m, "wall_seconds": walls[n, m], "summary": s}
+                for n, per in summaries.items() for m, s in per.items()]  # fmt: skip
+        write_json(args.json, rows)
     print(f"wrote {out}", file=sys.stderr)
 
 
@@ -219,7 +213,7 @@ def report(args, seqs, summaries, figures, out: Path, total: float, walk_thresho
         f"Generated by `python experiments/{Path(__file__).name} {' '.join(sys.argv[1:])}` on "
         f"{datetime.date.today().isoformat()} in {total / 60:.1f} min.",
         "",
-        f"- Machine: {machine()}.",
+        f"- Machine: {machine()}; commit {git_commit()}.",
         f"- Trials: {args.trials} per method, all trials of a method batched (one compiled call per frame); "
         f"seed {args.seed}. Seconds per frame are for the whole batch, compilation (the first frame) excluded.",
         f"- Configuration: {cfg}; APSO thresholds {thr}.",
@@ -230,21 +224,17 @@ def report(args, seqs, summaries, figures, out: Path, total: float, walk_thresho
         "",
         "## Results",
         "",
-        "| sequence | frames | method | error mm (mean ± std) | std of trial means | overlap | evals/frame "
-        "| s/frame (batch) |",
-        "|---|---|---|---|---|---|---|---|",
+        "± is the std across frames (over every frame of every trial, as the paper's Table 3); the per-sequence "
+        "tables below give the std across trials (of the per-trial means).",
+        "",
+        table([({"sequence": n, "frames": s["frames"], "method": m.upper()}, s)
+               for n, per in summaries.items() for m, s in per.items()], spread="frames"),  # fmt: skip
     ]
-    for name, per in summaries.items():
-        for m, s in per.items():
-            lines.append(
-                f"| {name} | {s['frames']} | {m.upper()} | {s['err_mean']:.1f} ± {s['err_std']:.1f} | "
-                f"{s['err_trial_std']:.1f} | {s['overlap_mean']:.3f} ± {s['overlap_std']:.3f} | "
-                f"{s['evals_per_frame']:.0f} | {s['s_per_frame']:.3g} |"
-            )
-    lines += ["", "Per sequence, with worst frames and APSO's repeats:", ""]
+    lines += ["", "Per sequence, ± across trials:", ""]
     for name, per in summaries.items():
         seq = seqs[name]
-        lines += [f"### {name}: {seq.name}", "", f"Source: {seq.source}.", "", viz.comparison_table(per), ""]
+        rows = [({"method": m.upper(), "trials": s["trials"]}, s) for m, s in per.items()]
+        lines += [f"### {name}: {seq.name}", "", f"Source: {seq.source}.", "", table(rows, spread="trials"), ""]
         for fig in figures.get(name, []):
             lines.append(f"![{fig.stem}]({os.path.relpath(fig, out.parent)})")
         lines.append("")

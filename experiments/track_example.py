@@ -1,6 +1,7 @@
 """Issue 3's acceptance run: HPSO and APSO on the bundled example walk, 5 trials each, default and
-paper-faithful configurations. Prints a markdown table (mean ± std of the per-trial mean joint error, worst
-frame, overlap, evaluations and seconds per frame) and the machine.
+paper-faithful configurations. Prints a markdown table (`apsojax.results.table`: error and overlap as mean ± std
+across trials, worst frame, evaluations, repeats, truncated searches and seconds per frame), the machine and
+the commit; ``--json`` writes each row's `apsojax.results.summarise`.
 
     python experiments/track_example.py [--trials 5] [--configs default paper] [--methods hpso apso]
 """
@@ -9,19 +10,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import time
 from pathlib import Path
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 
-from apsojax.fitness import FitnessConfig
-from apsojax.sequence import load_sequence
-from apsojax.track import Tracker, TrackerConfig
+from apsojax import FitnessConfig, Tracker, TrackerConfig, load_sequence
+from apsojax.results import git_commit, machine, summarise, table, write_json
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "apsojax" / "data" / "example_walk"
 CONFIGS = {
@@ -34,10 +31,6 @@ CONFIGS = {
     "paper+limits": dict(fitness=FitnessConfig(silhouette="paper"), scoring="whole"),
 }
 BOUND_FACTOR = {"paper+limits": float("inf")}  # configurations whose search bounds differ from the default (2)
-
-
-def machine() -> str:
-    return f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, {jax.devices()[0].device_kind}, jax {jax.__version__}"
 
 
 def main():
@@ -63,29 +56,18 @@ def main():
             t0 = time.perf_counter()
             res = tr.run(seq, trials=args.trials, seed=args.seed, batch=not args.sequential)
             wall = time.perf_counter() - t0
+            s = summarise(res, truth[res.frames])
             err = res.errors(truth[res.frames])  # (trials, frames)
-            per_trial = err.mean(1)
-            row = dict(
-                config=cname, method=method, trials=args.trials, frames=len(res.frames),
-                err_mean=float(per_trial.mean()), err_std=float(per_trial.std()), err_max=float(err.max()),
-                overlap_mean=float((2 - res.fitness).mean()), overlap_std=float((2 - res.fitness).mean(1).std()),
-                evals_per_frame=float(res.evaluations.mean()),
-                s_per_frame=float(np.mean(res.seconds[1:])), s_first=float(res.seconds[0]), wall=wall,
-                per_trial=[float(x) for x in per_trial], repeats=float(res.repeats.sum(-1).mean()),
-                sequential=args.sequential, per_frame_error=[float(x) for x in err.mean(0)],
-            )  # fmt: skip
+            row = dict(config=cname, method=method, sequential=args.sequential, wall_seconds=wall, summary=s,
+                       per_frame_error_mm=err.mean(0))  # fmt: skip
             rows.append(row)
-            print(json.dumps(row), flush=True)
-    print(f"\nMachine: {machine()}; sequence {seq.name}, {len(res.frames)} tracked frames, {args.trials} trials "
-          f"{'run one after another' if args.sequential else 'batched in one call per frame'} (seconds per frame are for "
-          "all trials together, compilation excluded).\n")
-    print("| config | method | error mm (mean ± std over trials) | worst frame mm | overlap | evals/frame | repeats/frame | s/frame (all trials) |")
-    print("|---|---|---|---|---|---|---|---|")
-    for r in rows:
-        print(f"| {r['config']} | {r['method'].upper()} | {r['err_mean']:.1f} ± {r['err_std']:.1f} | {r['err_max']:.0f} | "
-              f"{r['overlap_mean']:.3f} ± {r['overlap_std']:.3f} | {r['evals_per_frame']:.0f} | {r['repeats']:.2f} | {r['s_per_frame']:.2f} |")
+            print(json.dumps({k: row[k] for k in ("config", "method")} | {"error_mm": s["error_mm"]}), flush=True)
+    how = "run one after another" if args.sequential else "batched in one call per frame"
+    print(f"\nMachine: {machine()}; commit {git_commit()}; sequence {seq.name}, {len(res.frames)} tracked frames, "
+          f"{args.trials} trials {how} (seconds per frame are for all trials together, compilation excluded).\n")
+    print(table([({"config": r["config"], "method": r["method"].upper()}, r["summary"]) for r in rows], "trials"))
     if args.json:
-        Path(args.json).write_text(json.dumps(rows, indent=1))
+        write_json(args.json, rows)
 
 
 if __name__ == "__main__":
