@@ -5,16 +5,31 @@ hierarchical PSO": a 31-DOF truncated-cone body (§4.1), the Balan et al. edge +
 inertia-weight PSO (§3), the 12-step hierarchy HPSO (§5) and the adaptive APSO (§6).
 """
 
-from . import adaptive, body, cameras, driver, fitness, hierarchy, ik, mocap, observe, pso, render, results, sequence, track
+from . import (
+    adaptive,
+    body,
+    cameras,
+    driver,
+    fitness,
+    hierarchy,
+    ik,
+    mocap,
+    observe,
+    pso,
+    render,
+    results,
+    sequence,
+    track,
+)
 from .adaptive import Thresholds, default_thresholds, derive_thresholds
 from .body import DOF_NAMES, JOINT_NAMES, SEGMENT_NAMES, Body, BodyDims, joint_positions, pose_from_dict, pose_to_dict
 from .cameras import CalibrationError, Cameras, load_calibration, project
-from .fitness import FitnessConfig, Observations, make_model, quality, swarm_fitness, terms
 from .driver import Tracker
+from .fitness import FitnessConfig, Observations, make_model, quality, swarm_fitness, terms
 from .hierarchy import TABLE2, Hierarchy, Step, flat_hierarchy, hpso_hierarchy
 from .ik import fit_pose, fit_sequence
 from .mocap import BVHError, joints15, load_bvh, load_clip
-from .observe import ObserveConfig, device_observations, observe
+from .observe import ObserveConfig, device_observations, observe  # noqa: F811 (aj.observe is the function)
 from .pso import PSO, RESULTS, PSOMinimiser, PSOParams, minimise, minimise_box
 from .results import TrackResult, mean_joint_error
 from .sequence import Sequence, SequenceError, load_sequence, write_sequence

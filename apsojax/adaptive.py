@@ -158,9 +158,11 @@ def search_with_repeats(
         new = search(c.level + 1, c.best.x, jax.random.fold_in(key, c.repeats + 1))
         better = new.f < c.best.f
         best = Search(
-            jnp.where(better, new.x, c.best.x), jnp.where(better, new.f, c.best.f),
-            c.best.evaluations + new.evaluations, jnp.maximum(c.best.result, new.result),
-        )  # fmt: skip
+            jnp.where(better, new.x, c.best.x),
+            jnp.where(better, new.f, c.best.f),
+            c.best.evaluations + new.evaluations,
+            jnp.maximum(c.best.result, new.result),
+        )
         return _Repeats(best, c.level + 1, c.repeats + 1)
 
     out = jax.lax.while_loop(cond, body, _Repeats(first, jnp.asarray(level, jnp.int32), jnp.int32(0)))
@@ -186,8 +188,10 @@ def step_qualities(problem, config, pose, previous=None) -> Float[Array, " steps
     previous = pose if previous is None else jnp.asarray(previous, jnp.float32)
     n_dof = pose.shape[-1]
     # the step at which each DOF is placed (DOFs no step searches stay at `previous`)
-    placed_at = jnp.full(n_dof, h.n_steps, jnp.int32).at[h.dof_index].min(
-        jnp.where(h.dof_valid, jnp.arange(h.n_steps)[:, None], h.n_steps).astype(jnp.int32)
+    placed_at = (
+        jnp.full(n_dof, h.n_steps, jnp.int32)
+        .at[h.dof_index]
+        .min(jnp.where(h.dof_valid, jnp.arange(h.n_steps)[:, None], h.n_steps).astype(jnp.int32))
     )
     m, cams, obs = problem.model, problem.cameras, problem.observations
 
@@ -218,12 +222,15 @@ def derive_thresholds(tracker, seq, *, frames=None, progress: bool = True) -> Th
     q, guess = [], None
     fc = tracker.config.fitness
     for f in tqdm(frames, desc="thresholds", disable=not progress, unit="frame"):
-        fit = fit_pose(tracker.body, np.asarray(seq.ground_truth[f]), guess=guess, n_starts=1 if guess is not None else 8)
+        fit = fit_pose(
+            tracker.body, np.asarray(seq.ground_truth[f]), guess=guess, n_starts=1 if guess is not None else 8
+        )
         previous = fit.pose if guess is None else guess
         guess = fit.pose
         q.append(np.asarray(_step_qualities(tracker.problem(tracker.observations(seq, f)), fc, fit.pose, previous)))
     h = tracker.hierarchy
     return Thresholds.from_qualities(
-        np.stack(q), h.names,
+        np.stack(q),
+        h.names,
         source=f"{seq.name}: {len(q)} ground-truth frames; silhouette={fc.silhouette}, scoring={h.scoring}",
-    )  # fmt: skip
+    )

@@ -40,28 +40,58 @@ from jaxtyping import Array, Float, Int
 from .yamlio import load_yaml
 
 DOF_NAMES: tuple[str, ...] = (
-    "rx", "ry", "rz",
-    "alpha1", "beta1", "gamma1",
-    "beta2", "gamma2",
-    "alpha3", "beta3",
-    "alpha4", "beta4", "gamma4",
+    "rx",
+    "ry",
+    "rz",
+    "alpha1",
+    "beta1",
+    "gamma1",
+    "beta2",
+    "gamma2",
+    "alpha3",
+    "beta3",
+    "alpha4",
+    "beta4",
+    "gamma4",
     "beta5",
-    "alpha6", "beta6",
-    "alpha7", "beta7", "gamma7",
+    "alpha6",
+    "beta6",
+    "alpha7",
+    "beta7",
+    "gamma7",
     "beta8",
-    "alpha9", "beta9", "gamma9",
-    "alpha10", "beta10", "gamma10",
+    "alpha9",
+    "beta9",
+    "gamma9",
+    "alpha10",
+    "beta10",
+    "gamma10",
     "beta11",
-    "alpha12", "beta12", "gamma12",
+    "alpha12",
+    "beta12",
+    "gamma12",
     "beta13",
-)  # fmt: skip
+)
 N_DOF = 31
 DOF_INDEX: dict[str, int] = {n: i for i, n in enumerate(DOF_NAMES)}
 
 JOINT_NAMES: tuple[str, ...] = (
-    "pelvis", "thorax", "head", "lshoulder", "lelbow", "lwrist", "rshoulder", "relbow", "rwrist",
-    "lhip", "lknee", "lankle", "rhip", "rknee", "rankle",
-)  # fmt: skip  (the 15 joints of DATASET.md, HumanEva order)
+    "pelvis",
+    "thorax",
+    "head",
+    "lshoulder",
+    "lelbow",
+    "lwrist",
+    "rshoulder",
+    "relbow",
+    "rwrist",
+    "lhip",
+    "lknee",
+    "lankle",
+    "rhip",
+    "rknee",
+    "rankle",
+)  # the 15 joints of DATASET.md, HumanEva order
 
 
 class _Node(NamedTuple):
@@ -92,22 +122,39 @@ NODE_INDEX: dict[str, int] = {n.name: i for i, n in enumerate(NODES)}
 # frame conventions above: e.g. β > 0 moves a hanging limb backwards, so knee flexion is β¹¹ > 0 and elbow
 # flexion β⁵ < 0; α > 0 moves a left limb outwards and a right limb inwards.
 _LIMITS_DEG: dict[str, tuple[float, float]] = {
-    "rx": (-20000.0, 20000.0), "ry": (-20000.0, 20000.0), "rz": (-20000.0, 20000.0),
+    "rx": (-20000.0, 20000.0),
+    "ry": (-20000.0, 20000.0),
+    "rz": (-20000.0, 20000.0),
     # heading is searched over two turns so that no wall sits next to the walking direction
-    "alpha1": (-60.0, 60.0), "beta1": (-60.0, 90.0), "gamma1": (-360.0, 360.0),
-    "beta2": (-30.0, 80.0), "gamma2": (-60.0, 60.0),
-    "alpha3": (-20.0, 35.0), "beta3": (-30.0, 30.0),
-    "alpha4": (-30.0, 170.0), "beta4": (-180.0, 60.0), "gamma4": (-90.0, 90.0),
+    "alpha1": (-60.0, 60.0),
+    "beta1": (-60.0, 90.0),
+    "gamma1": (-360.0, 360.0),
+    "beta2": (-30.0, 80.0),
+    "gamma2": (-60.0, 60.0),
+    "alpha3": (-20.0, 35.0),
+    "beta3": (-30.0, 30.0),
+    "alpha4": (-30.0, 170.0),
+    "beta4": (-180.0, 60.0),
+    "gamma4": (-90.0, 90.0),
     "beta5": (-150.0, 5.0),
-    "alpha6": (-35.0, 20.0), "beta6": (-30.0, 30.0),
-    "alpha7": (-170.0, 30.0), "beta7": (-180.0, 60.0), "gamma7": (-90.0, 90.0),
+    "alpha6": (-35.0, 20.0),
+    "beta6": (-30.0, 30.0),
+    "alpha7": (-170.0, 30.0),
+    "beta7": (-180.0, 60.0),
+    "gamma7": (-90.0, 90.0),
     "beta8": (-150.0, 5.0),
-    "alpha9": (-40.0, 40.0), "beta9": (-40.0, 60.0), "gamma9": (-70.0, 70.0),
-    "alpha10": (-30.0, 70.0), "beta10": (-120.0, 40.0), "gamma10": (-60.0, 60.0),
+    "alpha9": (-40.0, 40.0),
+    "beta9": (-40.0, 60.0),
+    "gamma9": (-70.0, 70.0),
+    "alpha10": (-30.0, 70.0),
+    "beta10": (-120.0, 40.0),
+    "gamma10": (-60.0, 60.0),
     "beta11": (-5.0, 150.0),
-    "alpha12": (-70.0, 30.0), "beta12": (-120.0, 40.0), "gamma12": (-60.0, 60.0),
+    "alpha12": (-70.0, 30.0),
+    "beta12": (-120.0, 40.0),
+    "gamma12": (-60.0, 60.0),
     "beta13": (-5.0, 150.0),
-}  # fmt: skip
+}
 
 
 def default_limits() -> np.ndarray:
@@ -122,18 +169,45 @@ def default_limits() -> np.ndarray:
 # ----------------------------------------------------------------------------------------------------------
 
 SEGMENT_NAMES: tuple[str, ...] = (
-    "pelvis", "torso", "neck", "head",
-    "lclavicle", "lupperarm", "llowerarm", "lhand",
-    "rclavicle", "rupperarm", "rlowerarm", "rhand",
-    "lupperleg", "llowerleg", "lfoot",
-    "rupperleg", "rlowerleg", "rfoot",
-)  # fmt: skip
+    "pelvis",
+    "torso",
+    "neck",
+    "head",
+    "lclavicle",
+    "lupperarm",
+    "llowerarm",
+    "lhand",
+    "rclavicle",
+    "rupperarm",
+    "rlowerarm",
+    "rhand",
+    "lupperleg",
+    "llowerleg",
+    "lfoot",
+    "rupperleg",
+    "rlowerleg",
+    "rfoot",
+)
 # The node each segment rides on (its cone is fixed in that node's frame; see `_segments`).
 SEGMENT_NODE: dict[str, str] = {
-    "pelvis": "pelvis", "torso": "torso", "neck": "head", "head": "head",
-    **{f"{s}{k}": f"{s}{n}" for s in "lr" for k, n in (("clavicle", "clavicle"), ("upperarm", "shoulder"),
-       ("lowerarm", "elbow"), ("hand", "elbow"), ("upperleg", "hip"), ("lowerleg", "knee"), ("foot", "knee"))},
-}  # fmt: skip
+    "pelvis": "pelvis",
+    "torso": "torso",
+    "neck": "head",
+    "head": "head",
+    **{
+        f"{s}{k}": f"{s}{n}"
+        for s in "lr"
+        for k, n in (
+            ("clavicle", "clavicle"),
+            ("upperarm", "shoulder"),
+            ("lowerarm", "elbow"),
+            ("hand", "elbow"),
+            ("upperleg", "hip"),
+            ("lowerleg", "knee"),
+            ("foot", "knee"),
+        )
+    },
+}
 
 # Defaults for a 1750 mm adult (radii at the segment's proximal and distal ends, mm).
 _DEFAULT_LENGTHS = {
@@ -158,14 +232,21 @@ _DEFAULT_RADII = {
     "torso": (125.0, 140.0),
     "neck": (50.0, 50.0),
     "head": (85.0, 85.0),
-    "lclavicle": (55.0, 50.0), "rclavicle": (55.0, 50.0),
-    "lupperarm": (48.0, 38.0), "rupperarm": (48.0, 38.0),
-    "llowerarm": (38.0, 28.0), "rlowerarm": (38.0, 28.0),
-    "lhand": (28.0, 22.0), "rhand": (28.0, 22.0),
-    "lupperleg": (80.0, 55.0), "rupperleg": (80.0, 55.0),
-    "llowerleg": (52.0, 38.0), "rlowerleg": (52.0, 38.0),
-    "lfoot": (38.0, 32.0), "rfoot": (38.0, 32.0),
-}  # fmt: skip
+    "lclavicle": (55.0, 50.0),
+    "rclavicle": (55.0, 50.0),
+    "lupperarm": (48.0, 38.0),
+    "rupperarm": (48.0, 38.0),
+    "llowerarm": (38.0, 28.0),
+    "rlowerarm": (38.0, 28.0),
+    "lhand": (28.0, 22.0),
+    "rhand": (28.0, 22.0),
+    "lupperleg": (80.0, 55.0),
+    "rupperleg": (80.0, 55.0),
+    "llowerleg": (52.0, 38.0),
+    "rlowerleg": (52.0, 38.0),
+    "lfoot": (38.0, 32.0),
+    "rfoot": (38.0, 32.0),
+}
 
 
 class BodyError(ValueError):
@@ -324,20 +405,26 @@ def _segments(dims: BodyDims) -> tuple[Segment, ...]:
             Segment(f"{side}upperarm", n[f"{side}shoulder"], (0, 0, 0), (0, 0, -L["upper_arm"]), R[f"{side}upperarm"]),
             Segment(f"{side}lowerarm", n[f"{side}elbow"], (0, 0, 0), (0, 0, -L["forearm"]), R[f"{side}lowerarm"]),
             Segment(
-                f"{side}hand", n[f"{side}elbow"], (0, 0, -L["forearm"]), (0, 0, -L["forearm"] - L["hand"]),
+                f"{side}hand",
+                n[f"{side}elbow"],
+                (0, 0, -L["forearm"]),
+                (0, 0, -L["forearm"] - L["hand"]),
                 R[f"{side}hand"],
             ),
-        ]  # fmt: skip
+        ]
     for side in "lr":
         fz = -L["shin"] - 0.5 * R[f"{side}foot"][0]
         segs += [
             Segment(f"{side}upperleg", n[f"{side}hip"], (0, 0, 0), (0, 0, -L["thigh"]), R[f"{side}upperleg"]),
             Segment(f"{side}lowerleg", n[f"{side}knee"], (0, 0, 0), (0, 0, -L["shin"]), R[f"{side}lowerleg"]),
             Segment(
-                f"{side}foot", n[f"{side}knee"], (-0.25 * L["foot"], 0, fz), (0.75 * L["foot"], 0, fz),
+                f"{side}foot",
+                n[f"{side}knee"],
+                (-0.25 * L["foot"], 0, fz),
+                (0.75 * L["foot"], 0, fz),
                 R[f"{side}foot"],
             ),
-        ]  # fmt: skip
+        ]
     order = {s: i for i, s in enumerate(SEGMENT_NAMES)}
     return tuple(sorted(segs, key=lambda s: order[s.name]))
 
@@ -383,15 +470,22 @@ class Body(eqx.Module):
 
         segs = _segments(dims)
         jl = {
-            "pelvis": ("pelvis", (0, 0, 0)), "thorax": ("torso", thorax),
+            "pelvis": ("pelvis", (0, 0, 0)),
+            "thorax": ("torso", thorax),
             "head": ("head", (0, 0, L["neck_head"])),
-            "lshoulder": ("lshoulder", (0, 0, 0)), "lelbow": ("lelbow", (0, 0, 0)),
+            "lshoulder": ("lshoulder", (0, 0, 0)),
+            "lelbow": ("lelbow", (0, 0, 0)),
             "lwrist": ("lelbow", (0, 0, -L["forearm"])),
-            "rshoulder": ("rshoulder", (0, 0, 0)), "relbow": ("relbow", (0, 0, 0)),
+            "rshoulder": ("rshoulder", (0, 0, 0)),
+            "relbow": ("relbow", (0, 0, 0)),
             "rwrist": ("relbow", (0, 0, -L["forearm"])),
-            "lhip": ("lhip", (0, 0, 0)), "lknee": ("lknee", (0, 0, 0)), "lankle": ("lknee", (0, 0, -L["shin"])),
-            "rhip": ("rhip", (0, 0, 0)), "rknee": ("rknee", (0, 0, 0)), "rankle": ("rknee", (0, 0, -L["shin"])),
-        }  # fmt: skip
+            "lhip": ("lhip", (0, 0, 0)),
+            "lknee": ("lknee", (0, 0, 0)),
+            "lankle": ("lknee", (0, 0, -L["shin"])),
+            "rhip": ("rhip", (0, 0, 0)),
+            "rknee": ("rknee", (0, 0, 0)),
+            "rankle": ("rknee", (0, 0, -L["shin"])),
+        }
         assert [s.node for s in segs] == [n[SEGMENT_NODE[name]] for name in SEGMENT_NAMES]
         lim = default_limits() if limits is None else np.asarray(limits, dtype=np.float64)
         if lim.shape != (N_DOF, 2) or not np.all(lim[:, 0] <= lim[:, 1]):
@@ -453,12 +547,16 @@ def _local_rotations_all(pose: Float[Array, " 31"]) -> Float[Array, "13 3 3"]:
     ang = jnp.where(_NODE_DOFS >= 0, pose[np.maximum(_NODE_DOFS, 0)], 0.0)
     c, s = jnp.cos(ang), jnp.sin(ang)
     ca, cb, cg, sa, sb, sg = c[:, 0], c[:, 1], c[:, 2], s[:, 0], s[:, 1], s[:, 2]
-    xyz = [[cb * cg, -cb * sg, sb],
-           [sa * sb * cg + ca * sg, ca * cg - sa * sb * sg, -sa * cb],
-           [sa * sg - ca * sb * cg, ca * sb * sg + sa * cg, ca * cb]]  # fmt: skip
-    zyx = [[cg * cb, cg * sb * sa - sg * ca, sg * sa + cg * sb * ca],
-           [sg * cb, cg * ca + sg * sb * sa, sg * sb * ca - cg * sa],
-           [-sb, cb * sa, cb * ca]]  # fmt: skip
+    xyz = [
+        [cb * cg, -cb * sg, sb],
+        [sa * sb * cg + ca * sg, ca * cg - sa * sb * sg, -sa * cb],
+        [sa * sg - ca * sb * cg, ca * sb * sg + sa * cg, ca * cb],
+    ]
+    zyx = [
+        [cg * cb, cg * sb * sa - sg * ca, sg * sa + cg * sb * ca],
+        [sg * cb, cg * ca + sg * sb * sa, sg * sb * ca - cg * sa],
+        [-sb, cb * sa, cb * ca],
+    ]
     root = np.arange(len(NODES)) == 0
     return jnp.stack([jnp.stack([jnp.where(root, zyx[i][j], xyz[i][j]) for j in range(3)], -1) for i in range(3)], -2)
 

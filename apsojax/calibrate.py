@@ -108,8 +108,16 @@ def calibrate_radii(
     return Calibration(BodyDims(dims.lengths, radii), scales, 2.0 - float(f0), 2.0 - float(f))
 
 
-def resolve_body(seq, *, dims: BodyDims | None = None, frame: int = 0, pose=None, calibrate: bool | None = None,
-                 fitness: FitnessConfig = FitnessConfig(), observe_config=None) -> tuple[BodyDims, Calibration | None]:  # fmt: skip
+def resolve_body(
+    seq,
+    *,
+    dims: BodyDims | None = None,
+    frame: int = 0,
+    pose=None,
+    calibrate: bool | None = None,
+    fitness: FitnessConfig = FitnessConfig(),
+    observe_config=None,
+) -> tuple[BodyDims, Calibration | None]:
     """The body to track ``seq`` with, and its radius calibration (None when not calibrated).
 
     Lengths: ``dims`` (a known subject, e.g. a body YAML), else estimated from ``frame``'s ground-truth joints.
@@ -124,8 +132,10 @@ def resolve_body(seq, *, dims: BodyDims | None = None, frame: int = 0, pose=None
         calibrate = dims is None
     if dims is None:
         if seq.ground_truth is None:
-            raise ValueError(f"{seq.path}: no ground truth to estimate the body from; give body dimensions "
-                             "(`body:` in the config, a BodyDims YAML)")  # fmt: skip
+            raise ValueError(
+                f"{seq.path}: no ground truth to estimate the body from; give body dimensions "
+                "(`body:` in the config, a BodyDims YAML)"
+            )
         dims = BodyDims.from_joints(np.asarray(seq.ground_truth[frame]))
     if not calibrate:
         return dims, None
@@ -135,6 +145,12 @@ def resolve_body(seq, *, dims: BodyDims | None = None, frame: int = 0, pose=None
         pose = fit_pose(Body.create(dims, up=seq.up), np.asarray(seq.ground_truth[frame])).pose
     oc = ObserveConfig() if observe_config is None else observe_config
     obs = device_observations(observe(seq, frame, oc, coverage_points=fitness.coverage_points), seq.cameras)
-    cal = calibrate_radii(dims, seq.cameras, jax.tree.map(lambda a: a[None], obs), jnp.asarray(pose)[None],
-                          up=seq.up, config=dataclasses.replace(fitness, silhouette="symmetric"))  # fmt: skip
+    cal = calibrate_radii(
+        dims,
+        seq.cameras,
+        jax.tree.map(lambda a: a[None], obs),
+        jnp.asarray(pose)[None],
+        up=seq.up,
+        config=dataclasses.replace(fitness, silhouette="symmetric"),
+    )
     return cal.dims, cal

@@ -496,9 +496,7 @@ def _entry_size(path: Path, name: str, entry: Mapping[str, Any]) -> tuple[int, i
     elif "image_width" in entry and "image_height" in entry:
         size = [entry["image_width"], entry["image_height"]]
     else:
-        raise CalibrationError(
-            f"{path}: camera {name!r} is missing key 'image_size' (or image_width and image_height)"
-        )
+        raise CalibrationError(f"{path}: camera {name!r} is missing key 'image_size' (or image_width and image_height)")
     try:
         return _as_size(size)
     except ValueError as e:

@@ -93,8 +93,11 @@ def _frame_range(spec: str | None, n_frames: int) -> tuple[int, int]:
     start = start + n_frames if start < 0 else start
     stop = stop + n_frames if stop < 0 else stop
     if not (0 <= start and start + 2 <= stop <= n_frames):
-        raise CLIError(f"--frames {spec}: need 0 <= START and START + 2 <= STOP <= {n_frames} (the sequence's "
-                       "frames), so that at least one frame after START is tracked", 2)  # fmt: skip
+        raise CLIError(
+            f"--frames {spec}: need 0 <= START and START + 2 <= STOP <= {n_frames} (the sequence's "
+            "frames), so that at least one frame after START is tracked",
+            2,
+        )
     return start, stop
 
 
@@ -158,16 +161,22 @@ def _prepare(seq, cfg, *, start: int, init_from_gt: int | None = None, init_pose
     gt = seq.ground_truth
     if init_from_gt is not None:
         if gt is None:
-            raise CLIError(f"{seq.path}: --init-from-gt needs ground truth (ground_truth/joints.npy), and the "
-                           "sequence has none; give --init-pose FILE")  # fmt: skip
+            raise CLIError(
+                f"{seq.path}: --init-from-gt needs ground truth (ground_truth/joints.npy), and the "
+                "sequence has none; give --init-pose FILE"
+            )
         if not 0 <= init_from_gt < seq.n_frames:
             raise CLIError(f"--init-from-gt {init_from_gt}: frame out of range 0..{seq.n_frames - 1}", 2)
     elif gt is None and init_pose is None:
-        raise CLIError(f"{seq.path}: the sequence has no ground truth to take the initial pose from; give "
-                       "--init-pose FILE (and body: in the --config)")  # fmt: skip
+        raise CLIError(
+            f"{seq.path}: the sequence has no ground truth to take the initial pose from; give "
+            "--init-pose FILE (and body: in the --config)"
+        )
     if gt is None and cfg.body is None:
-        raise CLIError(f"{seq.path}: the sequence has no ground truth to estimate the body from; set body: in the "
-                       "--config to a BodyDims YAML")  # fmt: skip
+        raise CLIError(
+            f"{seq.path}: the sequence has no ground truth to estimate the body from; set body: in the "
+            "--config to a BodyDims YAML"
+        )
     if init_pose is not None:
         pose0 = _read_pose(init_pose)
         tracker = cfg.tracker(seq, frame=start, pose=pose0)
@@ -222,8 +231,17 @@ def _run_to_dir(args, seq, cfg, tracker, pose0, init_desc, dims, start, stop, ou
         writer = RunWriter(out, n, ground_truth=seq.ground_truth, meta=meta, config=cfg, body=dims)
     t0 = time.perf_counter()
     append = None if writer is None else writer.append
-    res, done, exc = _track_frames(tracker, seq, pose0, trials=args.trials, seed=args.seed, start=start, stop=stop,
-                                   progress=_progress(args), on_frame=append)  # fmt: skip
+    res, done, exc = _track_frames(
+        tracker,
+        seq,
+        pose0,
+        trials=args.trials,
+        seed=args.seed,
+        start=start,
+        stop=stop,
+        progress=_progress(args),
+        on_frame=append,
+    )
     wall = time.perf_counter() - t0
     reason = None if exc is None else stop_reason(exc)
     if writer is not None:
@@ -256,8 +274,10 @@ def _run_table(summary: dict[str, Any]) -> str:
     text = table(rows, spread="frames")
     e = summary["error_mm"]
     if len(rows) > 1 and e["mean"] is not None:
-        text += (f"\n\nOver the {summary['trials']} trials: error {e['mean']:.1f} ± {e['std_across_trials']:.1f} mm "
-                 "(mean ± std across trials, of the per-trial means).")  # fmt: skip
+        text += (
+            f"\n\nOver the {summary['trials']} trials: error {e['mean']:.1f} ± {e['std_across_trials']:.1f} mm "
+            "(mean ± std across trials, of the per-trial means)."
+        )
     return text
 
 
@@ -276,15 +296,20 @@ def cmd_demo(args) -> int:
     cfg = _config(args, **{"tracker.method": args.method})
     start, stop = 0, args.frames + 1
     tracker, pose0, init, dims = _prepare(seq, cfg, start=start)
-    print(f"apsojax demo: {cfg.method.upper()} on the bundled example '{seq.name}' ({len(seq.camera_names)} views), "
-          f"{args.frames} frames, {args.trials} trial(s), initial pose: {init}", flush=True)  # fmt: skip
+    print(
+        f"apsojax demo: {cfg.method.upper()} on the bundled example '{seq.name}' ({len(seq.camera_names)} views), "
+        f"{args.frames} frames, {args.trials} trial(s), initial pose: {init}",
+        flush=True,
+    )
     res, _ = _run_to_dir(args, seq, cfg, tracker, pose0, init, dims, start, stop, Path(args.out) if args.out else None)
     summary = _summarise(res, seq)
     total = time.perf_counter() - t_all
     print()
     print(_run_table(summary))
-    print(f"\nTook {_fmt_s(total)} in all ({_fmt_s(summary['first_frame_seconds'])} for the first frame, which "
-          f"includes compilation); {machine()}.")  # fmt: skip
+    print(
+        f"\nTook {_fmt_s(total)} in all ({_fmt_s(summary['first_frame_seconds'])} for the first frame, which "
+        f"includes compilation); {machine()}."
+    )
     if args.out:
         print(f"Run written to {args.out}")
     return 0
@@ -299,13 +324,16 @@ def cmd_track(args) -> int:
     seq = load_sequence(args.sequence)
     cfg = _config(args, **{"tracker.method": args.method})
     start, stop = _frame_range(args.frames, seq.n_frames)
-    tracker, pose0, init, dims = _prepare(seq, cfg, start=start, init_from_gt=args.init_from_gt,
-                                          init_pose=args.init_pose)  # fmt: skip
+    tracker, pose0, init, dims = _prepare(
+        seq, cfg, start=start, init_from_gt=args.init_from_gt, init_pose=args.init_pose
+    )
     out = Path(args.out)
     _, wall = _run_to_dir(args, seq, cfg, tracker, pose0, init, dims, start, stop, out)
     print(_run_table(read_run(out).summary))
-    print(f"\n{cfg.method.upper()} on {seq.name}: frames {start + 1}..{stop - 1}, {args.trials} trial(s) in "
-          f"{_fmt_s(wall)}; written to {out}")  # fmt: skip
+    print(
+        f"\n{cfg.method.upper()} on {seq.name}: frames {start + 1}..{stop - 1}, {args.trials} trial(s) in "
+        f"{_fmt_s(wall)}; written to {out}"
+    )
     return 0
 
 
@@ -315,8 +343,10 @@ def cmd_thresholds(args) -> int:
 
     seq = load_sequence(args.sequence)
     if seq.ground_truth is None:
-        raise CLIError(f"{seq.path}: the sequence has no ground truth (ground_truth/joints.npy), and thresholds "
-                       "are derived from the ground-truth poses (§6.2)")  # fmt: skip
+        raise CLIError(
+            f"{seq.path}: the sequence has no ground truth (ground_truth/joints.npy), and thresholds "
+            "are derived from the ground-truth poses (§6.2)"
+        )
     start, stop = (0, seq.n_frames) if args.frames is None else _frame_range(args.frames, seq.n_frames)
     cfg = _config(args, **{"tracker.method": "apso"})  # thresholds are for the 12-step hierarchy
     tracker = cfg.tracker(seq, frame=start)
@@ -326,9 +356,11 @@ def cmd_thresholds(args) -> int:
     th.to_yaml(out)
     names = th.steps or tracker.hierarchy.names
     print(_table(["step", "tau0", "tau1"], [[n, f"{a:.4f}", f"{b:.4f}"] for n, a, b in zip(names, th.tau0, th.tau1)]))
-    print(f"\nThresholds from {stop - start} ground-truth frames of {seq.name} (silhouette="
-          f"{cfg.fitness.silhouette}, scoring={cfg.tracking.scoring}) written to {out}; use them with "
-          f"`apso: {{thresholds: {out}}}`.")  # fmt: skip
+    print(
+        f"\nThresholds from {stop - start} ground-truth frames of {seq.name} (silhouette="
+        f"{cfg.fitness.silhouette}, scoring={cfg.tracking.scoring}) written to {out}; use them with "
+        f"`apso: {{thresholds: {out}}}`."
+    )
     return 0
 
 
@@ -353,8 +385,16 @@ def cmd_compare(args) -> int:
         for m in methods:
             cfg = base.replace({"tracker": {"method": m}})
             tracker, pose0, init, _ = _prepare(seq, cfg, start=start, init_pose=args.init_pose)
-            res, _, exc = _track_frames(tracker, seq, pose0, trials=args.trials, seed=args.seed, start=start,
-                                        stop=stop, progress=_progress(args))  # fmt: skip
+            res, _, exc = _track_frames(
+                tracker,
+                seq,
+                pose0,
+                trials=args.trials,
+                seed=args.seed,
+                start=start,
+                stop=stop,
+                progress=_progress(args),
+            )
             if exc is not None:
                 if args.debug or isinstance(exc, KeyboardInterrupt):
                     raise exc
@@ -364,41 +404,76 @@ def cmd_compare(args) -> int:
         if "apso" in per_method and "hpso" in per_method and args.bootstrap > 0:
             rng = np.random.default_rng(args.seed)
             for what, unit, key in (("mean joint error", "mm", "error_mm"), ("evaluations per frame", "", None)):
-                xa, xh = ([r[key]["mean"] if key else r["evaluations_per_frame"] for r in per_method[k]["per_trial"]]
-                          for k in ("apso", "hpso"))  # fmt: skip
+                xa, xh = (
+                    [r[key]["mean"] if key else r["evaluations_per_frame"] for r in per_method[k]["per_trial"]]
+                    for k in ("apso", "hpso")
+                )
                 if None in xa or None in xh:  # no ground truth (or a trial's error is not finite)
                     continue
                 d, lo, hi = bootstrap_difference(xa, xh, args.bootstrap, rng)
-                cis.append({"sequence": seq.name, "quantity": what, "unit": unit, "difference": d, "ci95": [lo, hi],
-                            "zero_inside": bool(lo <= 0.0 <= hi), "resamples": args.bootstrap,
-                            "trials": [len(xa), len(xh)]})  # fmt: skip
+                cis.append(
+                    {
+                        "sequence": seq.name,
+                        "quantity": what,
+                        "unit": unit,
+                        "difference": d,
+                        "ci95": [lo, hi],
+                        "zero_inside": bool(lo <= 0.0 <= hi),
+                        "resamples": args.bootstrap,
+                        "trials": [len(xa), len(xh)],
+                    }
+                )
 
-    labels = [{"sequence": r["sequence"], "method": r["method"].upper(), "trials": r["summary"]["trials"],
-               "frames": r["summary"]["frames"]} for r in rows]  # fmt: skip
+    labels = [
+        {
+            "sequence": r["sequence"],
+            "method": r["method"].upper(),
+            "trials": r["summary"]["trials"],
+            "frames": r["summary"]["frames"],
+        }
+        for r in rows
+    ]
     lines = [table(zip(labels, [r["summary"] for r in rows]), spread="trials"), ""]
     for c in cis:
         lo, hi = c["ci95"]
-        verdict = ("0 is inside the interval: no significant difference at the 95% level" if c["zero_inside"]
-                   else "0 is outside the interval: significant at the 95% level")  # fmt: skip
+        verdict = (
+            "0 is inside the interval: no significant difference at the 95% level"
+            if c["zero_inside"]
+            else "0 is outside the interval: significant at the 95% level"
+        )
         if min(c["trials"]) < 5:
             verdict += f" (only {min(c['trials'])} trials per method: a rough interval)"
         unit = f" {c['unit']}" if c["unit"] else ""
-        lines.append(f"- {c['sequence']}: APSO − HPSO {c['quantity']}: {c['difference']:+.1f}{unit}, 95% bootstrap "
-                     f"CI [{lo:+.1f}, {hi:+.1f}] ({c['resamples']} resamples of the trials); {verdict}.")  # fmt: skip
+        lines.append(
+            f"- {c['sequence']}: APSO − HPSO {c['quantity']}: {c['difference']:+.1f}{unit}, 95% bootstrap "
+            f"CI [{lo:+.1f}, {hi:+.1f}] ({c['resamples']} resamples of the trials); {verdict}."
+        )
     if not cis and {"apso", "hpso"} <= set(methods) and args.bootstrap > 0:
         lines.append("- no bootstrap: no sequence had ground truth and both methods")
     wall = time.perf_counter() - t_all
-    lines.append(f"\n{args.trials} trial(s) per method batched in one compiled call per frame; ± is the std across "
-                 "trials (of the per-trial means); s/frame is that call's wall time (first frame, with compilation, "
-                 f"left out). Total {_fmt_s(wall)}. {machine()}.")  # fmt: skip
+    lines.append(
+        f"\n{args.trials} trial(s) per method batched in one compiled call per frame; ± is the std across "
+        "trials (of the per-trial means); s/frame is that call's wall time (first frame, with compilation, "
+        f"left out). Total {_fmt_s(wall)}. {machine()}."
+    )
     text = "\n".join(lines)
     print(text)
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        doc = {"rows": rows, "bootstrap": cis, "methods": methods, "trials": args.trials, "seed": args.seed,
-               "frames": args.frames, "config": base.to_dict(), "machine": machine(), "commit": git_commit(),
-               "apsojax_version": _version(), "wall_seconds": wall}  # fmt: skip
+        doc = {
+            "rows": rows,
+            "bootstrap": cis,
+            "methods": methods,
+            "trials": args.trials,
+            "seed": args.seed,
+            "frames": args.frames,
+            "config": base.to_dict(),
+            "machine": machine(),
+            "commit": git_commit(),
+            "apsojax_version": _version(),
+            "wall_seconds": wall,
+        }
         write_json(out / "compare.json", doc)
         (out / "compare.md").write_text(text + "\n")
         print(f"\nWritten to {out / 'compare.md'} and {out / 'compare.json'}")
@@ -411,8 +486,14 @@ def cmd_render(args) -> int:
     bvh = Path(args.bvh)
     if not bvh.is_file():
         raise CLIError(f"{bvh}: BVH file not found")
-    kw = dict(fps=args.fps, start=args.start, stop=args.stop, max_frames=args.max_frames, seed=args.seed,
-              progress=_progress(args))  # fmt: skip
+    kw = dict(
+        fps=args.fps,
+        start=args.start,
+        stop=args.stop,
+        max_frames=args.max_frames,
+        seed=args.seed,
+        progress=_progress(args),
+    )
     t0 = time.perf_counter()
     seq = sequence_from_bvh(bvh, Path(args.out), **kw)
     print(f"Rendered {seq!r} in {_fmt_s(time.perf_counter() - t0)}")
@@ -432,8 +513,10 @@ def cmd_overlay(args) -> int:
     t0 = time.perf_counter()
     written = overlay_run(run, seq, Path(args.out), trial=args.trial, mp4=not args.no_mp4)
     n = len(written) if written is not None else 0
-    print(f"Overlays of {run} (trial {args.trial}) on {seq.name}: {n} files written to {args.out} in "
-          f"{_fmt_s(time.perf_counter() - t0)}")  # fmt: skip
+    print(
+        f"Overlays of {run} (trial {args.trial}) on {seq.name}: {n} files written to {args.out} in "
+        f"{_fmt_s(time.perf_counter() - t0)}"
+    )
     return 0
 
 
@@ -442,92 +525,143 @@ def cmd_overlay(args) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     common = _Parser(add_help=False)
-    common.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
-                        help="show the full traceback on error")  # fmt: skip
-    common.add_argument("--progress", action=argparse.BooleanOptionalAction, default=argparse.SUPPRESS,
-                        help="progress bars on stderr (default: when stderr is a terminal)")  # fmt: skip
+    common.add_argument(
+        "--debug", action="store_true", default=argparse.SUPPRESS, help="show the full traceback on error"
+    )
+    common.add_argument(
+        "--progress",
+        action=argparse.BooleanOptionalAction,
+        default=argparse.SUPPRESS,
+        help="progress bars on stderr (default: when stderr is a terminal)",
+    )
     config = _Parser(add_help=False)
-    config.add_argument("--config", metavar="FILE", help="YAML configuration (see apsojax/configs/default.yaml); "
-                        "default: apsojax/configs/default.yaml's values")  # fmt: skip
+    config.add_argument(
+        "--config",
+        metavar="FILE",
+        help="YAML configuration (see apsojax/configs/default.yaml); default: apsojax/configs/default.yaml's values",
+    )
     methods = ("apso", "hpso", "pso")
 
-    p = _Parser(prog="apsojax", description="Markerless multi-view human pose tracking with PSO / HPSO / APSO "
-                "(Ivekovic, John & Trucco 2010).", epilog="Start with `apsojax demo`; `apsojax COMMAND --help` "
-                "describes each command.")  # fmt: skip
+    p = _Parser(
+        prog="apsojax",
+        description="Markerless multi-view human pose tracking with PSO / HPSO / APSO (Ivekovic, John & Trucco 2010).",
+        epilog="Start with `apsojax demo`; `apsojax COMMAND --help` describes each command.",
+    )
     p.add_argument("--version", action="version", version=f"apsojax {_version()}")
     p.add_argument("--debug", action="store_true", help="show the full traceback on error")
-    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
-                   help="progress bars on stderr (default: when stderr is a terminal)")  # fmt: skip
+    p.add_argument(
+        "--progress",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="progress bars on stderr (default: when stderr is a terminal)",
+    )
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
 
-    d = sub.add_parser("demo", parents=[common, config], help="track the bundled example walk with APSO",
-                       description="Track the bundled example walk (30 frames, 4 views, ground truth) with APSO and "
-                       "print the error, overlap, evaluations and time per frame.")  # fmt: skip
-    d.add_argument("--frames", type=int, default=29, metavar="N",
-                   help="frames to track after frame 0 (default: 29, all)")  # fmt: skip
+    d = sub.add_parser(
+        "demo",
+        parents=[common, config],
+        help="track the bundled example walk with APSO",
+        description="Track the bundled example walk (30 frames, 4 views, ground truth) with APSO and "
+        "print the error, overlap, evaluations and time per frame.",
+    )
+    d.add_argument(
+        "--frames", type=int, default=29, metavar="N", help="frames to track after frame 0 (default: 29, all)"
+    )
     d.add_argument("--trials", type=int, default=1, metavar="K", help="trials, batched (default: 1)")
     d.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
     d.add_argument("--method", choices=methods, default="apso", help="default: apso")
     d.add_argument("--out", metavar="DIR", help="also write the run folder (as `track`)")
     d.set_defaults(func=cmd_demo)
 
-    t = sub.add_parser("track", parents=[common, config], help="track a sequence and write a run folder",
-                       description="Track a sequence folder (DATASET.md) and write DIR/joints.npy (trials, frames, "
-                       "15, 3; world mm), poses.npy (trials, frames, 31), records/, summary.json, summary.csv, "
-                       "config.yaml and body.yaml, each frame appended as it is tracked.")  # fmt: skip
+    t = sub.add_parser(
+        "track",
+        parents=[common, config],
+        help="track a sequence and write a run folder",
+        description="Track a sequence folder (DATASET.md) and write DIR/joints.npy (trials, frames, "
+        "15, 3; world mm), poses.npy (trials, frames, 31), records/, summary.json, summary.csv, "
+        "config.yaml and body.yaml, each frame appended as it is tracked.",
+    )
     t.add_argument("sequence", metavar="SEQ", help="sequence folder")
     t.add_argument("--out", required=True, metavar="DIR", help="run folder to write")
     t.add_argument("--method", choices=methods, default=None, help="default: the config's tracker.method (apso)")
     t.add_argument("--trials", type=int, default=1, metavar="K", help="independent trials, batched (default: 1)")
     t.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (default: 0)")
-    t.add_argument("--frames", metavar="START:STOP", help="initial pose at START, track START+1..STOP-1 "
-                   "(default: the whole sequence)")  # fmt: skip
+    t.add_argument(
+        "--frames",
+        metavar="START:STOP",
+        help="initial pose at START, track START+1..STOP-1 (default: the whole sequence)",
+    )
     g = t.add_mutually_exclusive_group()
-    g.add_argument("--init-from-gt", type=int, metavar="FRAME", help="initial pose: IK of this frame's ground "
-                   "truth (default: START's, when the sequence has ground truth)")  # fmt: skip
-    g.add_argument("--init-pose", metavar="FILE", help="initial pose: a .npy of 31 values or a YAML mapping of "
-                   "DOF names (for sequences without ground truth)")  # fmt: skip
+    g.add_argument(
+        "--init-from-gt",
+        type=int,
+        metavar="FRAME",
+        help="initial pose: IK of this frame's ground truth (default: START's, when the sequence has ground truth)",
+    )
+    g.add_argument(
+        "--init-pose",
+        metavar="FILE",
+        help="initial pose: a .npy of 31 values or a YAML mapping of DOF names (for sequences without ground truth)",
+    )
     t.set_defaults(func=cmd_track)
 
-    h = sub.add_parser("thresholds", parents=[common, config], help="derive APSO's thresholds from ground truth",
-                       description="§6.2: τ0, τ1 per hierarchical step from the qualities of the ground-truth poses "
-                       "(IK of each frame's joints), for the config's fitness and scoring.")  # fmt: skip
+    h = sub.add_parser(
+        "thresholds",
+        parents=[common, config],
+        help="derive APSO's thresholds from ground truth",
+        description="§6.2: τ0, τ1 per hierarchical step from the qualities of the ground-truth poses "
+        "(IK of each frame's joints), for the config's fitness and scoring.",
+    )
     h.add_argument("sequence", metavar="SEQ", help="sequence folder with ground truth")
     h.add_argument("--out", required=True, metavar="FILE", help="thresholds YAML to write")
     h.add_argument("--frames", metavar="START:STOP", help="ground-truth frames to use (default: all)")
     h.set_defaults(func=cmd_thresholds)
 
-    c = sub.add_parser("compare", parents=[common, config], help="compare methods over trials (Tables 3 and 4)",
-                       description="The paper's Tables 3 and 4 side by side: per sequence and method, joint error "
-                       "and overlap (mean ± std over trials), time and fitness evaluations per frame, and a 95% "
-                       "bootstrap CI of the APSO − HPSO differences.")  # fmt: skip
+    c = sub.add_parser(
+        "compare",
+        parents=[common, config],
+        help="compare methods over trials (Tables 3 and 4)",
+        description="The paper's Tables 3 and 4 side by side: per sequence and method, joint error "
+        "and overlap (mean ± std over trials), time and fitness evaluations per frame, and a 95% "
+        "bootstrap CI of the APSO − HPSO differences.",
+    )
     c.add_argument("sequences", nargs="+", metavar="SEQ", help="sequence folders")
     c.add_argument("--trials", type=int, default=5, metavar="K", help="trials per method, batched (default: 5)")
     c.add_argument("--methods", nargs="+", choices=methods, default=["hpso", "apso"], help="default: hpso apso")
     c.add_argument("--seed", type=int, default=0, help="seed of the trials and of the bootstrap (default: 0)")
     c.add_argument("--frames", metavar="START:STOP", help="frames of every sequence (default: all)")
     c.add_argument("--init-pose", metavar="FILE", help="initial pose for sequences without ground truth")
-    c.add_argument("--bootstrap", type=int, default=2000, metavar="N",
-                   help="bootstrap resamples (default: 2000; 0: none)")  # fmt: skip
+    c.add_argument(
+        "--bootstrap", type=int, default=2000, metavar="N", help="bootstrap resamples (default: 2000; 0: none)"
+    )
     c.add_argument("--out", metavar="DIR", help="write compare.json and compare.md here")
     c.set_defaults(func=cmd_compare)
 
-    r = sub.add_parser("render", parents=[common], help="render a BVH clip into a sequence folder",
-                       description="Render a BVH motion clip into a DATASET.md sequence folder (images, "
-                       "calibration, backgrounds, ground truth) with apsojax.synth.sequence_from_bvh.")  # fmt: skip
+    r = sub.add_parser(
+        "render",
+        parents=[common],
+        help="render a BVH clip into a sequence folder",
+        description="Render a BVH motion clip into a DATASET.md sequence folder (images, "
+        "calibration, backgrounds, ground truth) with apsojax.synth.sequence_from_bvh.",
+    )
     r.add_argument("bvh", metavar="BVH", help="BVH file (e.g. apsojax/data/cmu/02_01.bvh)")
     r.add_argument("--out", required=True, metavar="SEQ", help="sequence folder to create")
     r.add_argument("--fps", type=float, default=30.0, help="frame rate of the sequence (default: 30)")
     r.add_argument("--start", type=int, default=1, help="first BVH frame (default: 1)")
     r.add_argument("--stop", type=int, default=None, help="BVH frame to stop before (default: the end)")
     r.add_argument("--max-frames", type=int, default=None, metavar="N", help="keep at most N frames")
-    r.add_argument("--seed", type=int, default=0, help="seed of the render body, camera jitter, backgrounds "
-                   "and noise (default: 0)")  # fmt: skip
+    r.add_argument(
+        "--seed", type=int, default=0, help="seed of the render body, camera jitter, backgrounds and noise (default: 0)"
+    )
     r.set_defaults(func=cmd_render)
 
-    o = sub.add_parser("overlay", parents=[common], help="draw a run's estimated model over the images",
-                       description="Draw the estimated model of a `track` run over each camera's images "
-                       "(PNG per frame and, unless --no-mp4, an MP4) with apsojax.viz.overlay_run.")  # fmt: skip
+    o = sub.add_parser(
+        "overlay",
+        parents=[common],
+        help="draw a run's estimated model over the images",
+        description="Draw the estimated model of a `track` run over each camera's images "
+        "(PNG per frame and, unless --no-mp4, an MP4) with apsojax.viz.overlay_run.",
+    )
     o.add_argument("run", metavar="RUN", help="run folder written by `apsojax track`")
     o.add_argument("--sequence", required=True, metavar="SEQ", help="the sequence folder the run tracked")
     o.add_argument("--out", required=True, metavar="DIR", help="folder for the overlays")
@@ -548,8 +682,10 @@ def main(argv: list[str] | None = None) -> int:
     except SystemExit as e:  # --help, --version
         return int(e.code or 0) if not isinstance(e.code, str) else 2
     if getattr(args, "func", None) is None:
-        print("apsojax: error: choose a command: demo, track, thresholds, compare, render, overlay (see --help)",
-              file=sys.stderr)  # fmt: skip
+        print(
+            "apsojax: error: choose a command: demo, track, thresholds, compare, render, overlay (see --help)",
+            file=sys.stderr,
+        )
         return 2
     try:
         return int(args.func(args) or 0)
@@ -571,8 +707,10 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as e:
         if args.debug:
             raise
-        print(f"apsojax: error: unexpected {type(e).__name__}: {_one_line(e)} (rerun with --debug for the "
-              "traceback)", file=sys.stderr)  # fmt: skip
+        print(
+            f"apsojax: error: unexpected {type(e).__name__}: {_one_line(e)} (rerun with --debug for the traceback)",
+            file=sys.stderr,
+        )
         return 1
 
 

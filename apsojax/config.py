@@ -44,8 +44,20 @@ from .pso import PSOParams
 from .track import TrackerConfig, TrackerParams
 from .yamlio import load_yaml
 
-__all__ = ["ConfigError", "RunConfig", "PSOSettings", "APSOSettings", "HPSOSettings", "load_config",
-           "dump_config", "DEFAULT_CONFIG", "SECTIONS", "SECTION_TYPES", "SCHEMA", "METHODS"]  # fmt: skip
+__all__ = [
+    "ConfigError",
+    "RunConfig",
+    "PSOSettings",
+    "APSOSettings",
+    "HPSOSettings",
+    "load_config",
+    "dump_config",
+    "DEFAULT_CONFIG",
+    "SECTIONS",
+    "SECTION_TYPES",
+    "SCHEMA",
+    "METHODS",
+]
 
 DEFAULT_CONFIG = Path(__file__).parent / "configs" / "default.yaml"
 """The bundled, commented configuration (every key at its default)."""
@@ -58,8 +70,9 @@ class ConfigError(ValueError):
 # --------------------------------------------------------------------------------------------------- settings
 
 _PSO = {f.name: f.default for f in dataclasses.fields(PSOParams)}  # the swarm's own defaults (§3, §7)
-_CREATE = {k: p.default for k, p in inspect.signature(TrackerParams.create).parameters.items()
-           if p.default is not p.empty}  # the tracker's own defaults (a KeyError below if one goes)
+_CREATE = {
+    k: p.default for k, p in inspect.signature(TrackerParams.create).parameters.items() if p.default is not p.empty
+}  # the tracker's own defaults (a KeyError below if one goes)
 
 
 def _setting(default, **metadata):
@@ -203,8 +216,11 @@ class _Key:
 def _schema(cls: type) -> dict[str, _Key]:
     """One :class:`_Key` per field of the dataclass ``cls`` (nested dataclass fields are sections of their own)."""
     hints = typing.get_type_hints(cls)
-    return {f.name: _Key.of(cls, f, hints[f.name]) for f in dataclasses.fields(cls)
-            if not dataclasses.is_dataclass(hints[f.name])}  # fmt: skip
+    return {
+        f.name: _Key.of(cls, f, hints[f.name])
+        for f in dataclasses.fields(cls)
+        if not dataclasses.is_dataclass(hints[f.name])
+    }
 
 
 SCHEMA: dict[str, dict[str, _Key]] = {name: _schema(cls) for name, cls in SECTION_TYPES.items()}
@@ -251,8 +267,14 @@ class RunConfig:
 
     def sections(self) -> dict[str, Any]:
         """Each section's dataclass instance (the schema's keys are its fields, see :data:`SECTION_TYPES`)."""
-        return {"tracker": self.tracking, "fitness": self.tracking.fitness, "pso": self.pso, "apso": self.apso,
-                "hpso": self.hpso, "observe": self.observe}  # fmt: skip
+        return {
+            "tracker": self.tracking,
+            "fitness": self.tracking.fitness,
+            "pso": self.pso,
+            "apso": self.apso,
+            "hpso": self.hpso,
+            "observe": self.observe,
+        }
 
     def to_dict(self) -> dict[str, Any]:
         """The nested mapping `load_config` reads (every key, paths absolute)."""
@@ -300,8 +322,16 @@ class RunConfig:
 
         dims = self.body_dims() if dims is None else dims
         h = self.tracking.hierarchy() if hierarchy is None else hierarchy
-        return Tracker.for_sequence(seq, self.tracking, dims=dims, frame=frame, pose=pose, hierarchy=h,
-                                    observe_config=self.observe, params=self.params(h.n_steps))  # fmt: skip
+        return Tracker.for_sequence(
+            seq,
+            self.tracking,
+            dims=dims,
+            frame=frame,
+            pose=pose,
+            hierarchy=h,
+            observe_config=self.observe,
+            params=self.params(h.n_steps),
+        )
 
 
 # ----------------------------------------------------------------------------------------------------- loading
@@ -312,8 +342,9 @@ def _read_file(path: Path) -> dict[str, Any]:
     if data is None:
         return {}
     if not isinstance(data, dict):
-        raise ConfigError(f"{path}: expected a mapping of sections ({', '.join(SECTIONS)}, body), "
-                          f"got {type(data).__name__}")  # fmt: skip
+        raise ConfigError(
+            f"{path}: expected a mapping of sections ({', '.join(SECTIONS)}, body), got {type(data).__name__}"
+        )
     return data
 
 
@@ -349,22 +380,29 @@ def _merge(into: dict[str, Any], data: Mapping[str, Any], source: str, base: Pat
             continue
         if name not in SCHEMA:
             valid = ", ".join([*SECTIONS, *TOP_LEVEL_KEYS])
-            raise ConfigError(f"{source}: unknown section '{name}'{_closest(str(name), [*SECTIONS, *TOP_LEVEL_KEYS])}; "
-                              f"valid sections: {valid}")  # fmt: skip
+            raise ConfigError(
+                f"{source}: unknown section '{name}'{_closest(str(name), [*SECTIONS, *TOP_LEVEL_KEYS])}; "
+                f"valid sections: {valid}"
+            )
         if value is None:
             continue
         if not isinstance(value, Mapping):
-            raise ConfigError(f"{source}: {name}: expected a mapping of keys ({', '.join(SCHEMA[name])}), "
-                              f"got {value!r:.60}")  # fmt: skip
+            raise ConfigError(
+                f"{source}: {name}: expected a mapping of keys ({', '.join(SCHEMA[name])}), got {value!r:.60}"
+            )
         for key, v in value.items():
             path = f"{name}.{key}"
             spec = SCHEMA[name].get(key)
             if spec is None:
                 elsewhere = [s for s in SCHEMA if key in SCHEMA[s]]
-                hint = (f" (it belongs in '{elsewhere[0]}.{key}')" if elsewhere
-                        else _closest(str(key), SCHEMA[name], name + "."))  # fmt: skip
-                raise ConfigError(f"{source}: unknown key '{path}'{hint}; "
-                                  f"valid keys of '{name}': {', '.join(SCHEMA[name])}")  # fmt: skip
+                hint = (
+                    f" (it belongs in '{elsewhere[0]}.{key}')"
+                    if elsewhere
+                    else _closest(str(key), SCHEMA[name], name + ".")
+                )
+                raise ConfigError(
+                    f"{source}: unknown key '{path}'{hint}; valid keys of '{name}': {', '.join(SCHEMA[name])}"
+                )
             try:
                 v = spec.check(v)
             except ValueError as e:
@@ -382,8 +420,13 @@ def _resolve(value, base: Path | None):
     return str(p.resolve())
 
 
-def _build(data: dict[str, Any], file_data: Mapping | None, overrides: Mapping | None, source: str | None,
-           base: Path | None = None) -> RunConfig:  # fmt: skip
+def _build(
+    data: dict[str, Any],
+    file_data: Mapping | None,
+    overrides: Mapping | None,
+    source: str | None,
+    base: Path | None = None,
+) -> RunConfig:
     merged = {k: (dict(v) if isinstance(v, dict) else v) for k, v in data.items()}
     origin: dict[str, str] = {}
     if file_data:
@@ -394,18 +437,26 @@ def _build(data: dict[str, Any], file_data: Mapping | None, overrides: Mapping |
 
     a, p, h = merged["apso"], merged["pso"], merged["hpso"]
     if not a["w0"] < a["w1"] < a["w2"]:
-        raise ConfigError(f"{where('apso.w0')}: apso.w0 < apso.w1 < apso.w2 is required (§6), got "
-                          f"{a['w0']:g}, {a['w1']:g}, {a['w2']:g}")  # fmt: skip
+        raise ConfigError(
+            f"{where('apso.w0')}: apso.w0 < apso.w1 < apso.w2 is required (§6), got "
+            f"{a['w0']:g}, {a['w1']:g}, {a['w2']:g}"
+        )
     if a["w0"] <= p["inertia_stop"]:
-        raise ConfigError(f"{where('apso.w0')}: apso.w0 must be above pso.inertia_stop ({p['inertia_stop']:g}), "
-                          f"or its searches make no move; got {a['w0']:g}")  # fmt: skip
+        raise ConfigError(
+            f"{where('apso.w0')}: apso.w0 must be above pso.inertia_stop ({p['inertia_stop']:g}), "
+            f"or its searches make no move; got {a['w0']:g}"
+        )
     if h["inertia"] <= p["inertia_stop"]:
-        raise ConfigError(f"{where('hpso.inertia')}: hpso.inertia must be above pso.inertia_stop "
-                          f"({p['inertia_stop']:g}); got {h['inertia']:g}")  # fmt: skip
+        raise ConfigError(
+            f"{where('hpso.inertia')}: hpso.inertia must be above pso.inertia_stop "
+            f"({p['inertia_stop']:g}); got {h['inertia']:g}"
+        )
     o = merged["observe"]
     if o["shadow_lo"] > o["shadow_hi"]:
-        raise ConfigError(f"{where('observe.shadow_lo')}: observe.shadow_lo must be <= observe.shadow_hi, got "
-                          f"{o['shadow_lo']:g} > {o['shadow_hi']:g}")  # fmt: skip
+        raise ConfigError(
+            f"{where('observe.shadow_lo')}: observe.shadow_lo must be <= observe.shadow_hi, got "
+            f"{o['shadow_lo']:g} > {o['shadow_hi']:g}"
+        )
     # files named by the configuration: checked now, so a run does not fail after its first frames
     if a["thresholds"] is not None:
         try:

@@ -55,9 +55,12 @@ def _frame_sharded(problem, params, states, config: TrackerConfig, mesh, obs_axi
     # NOTE: shard_map rather than a sharded vmap: each device runs its own trials' while-loops (APSO repeats,
     # PSO iterations) to their own end, with no cross-device agreement on loop conditions per iteration.
     return jax.shard_map(
-        _trials(config, obs_axis), mesh=mesh, in_specs=(problem_spec, P(), P(TRIAL_AXIS)), out_specs=P(TRIAL_AXIS),
+        _trials(config, obs_axis),
+        mesh=mesh,
+        in_specs=(problem_spec, P(), P(TRIAL_AXIS)),
+        out_specs=P(TRIAL_AXIS),
         check_vma=False,
-    )(problem, params, states)  # fmt: skip
+    )(problem, params, states)
 
 
 def trial_mesh(n_trials: int, devices=None) -> jax.sharding.Mesh | None:
@@ -104,9 +107,18 @@ class Tracker:
     - `up`: the world's up direction.
     """
 
-    def __init__(self, cameras: Cameras, dims, config: TrackerConfig = TrackerConfig(), *,
-                 hierarchy: Hierarchy | None = None, thresholds=None, observe_config=None,
-                 params: TrackerParams | None = None, up=(0.0, 0.0, 1.0)):  # fmt: skip
+    def __init__(
+        self,
+        cameras: Cameras,
+        dims,
+        config: TrackerConfig = TrackerConfig(),
+        *,
+        hierarchy: Hierarchy | None = None,
+        thresholds=None,
+        observe_config=None,
+        params: TrackerParams | None = None,
+        up=(0.0, 0.0, 1.0),
+    ):
         from .config import RunConfig
         from .observe import ObserveConfig
 
@@ -120,21 +132,38 @@ class Tracker:
         if params is None:
             params = RunConfig(tracking=config).params(self.hierarchy.n_steps, thresholds=thresholds)
         if params.tau0.shape != (self.hierarchy.n_steps,):
-            raise ValueError(f"params have thresholds for {params.tau0.shape[0]} steps, the hierarchy has "
-                             f"{self.hierarchy.n_steps}")  # fmt: skip
+            raise ValueError(
+                f"params have thresholds for {params.tau0.shape[0]} steps, the hierarchy has {self.hierarchy.n_steps}"
+            )
         self.params = params
         self.calibration = None
 
     @classmethod
-    def for_sequence(cls, seq, config: TrackerConfig = TrackerConfig(), *, dims=None, frame: int = 0, pose=None,
-                     calibrate: bool | None = None, **kw) -> "Tracker":  # fmt: skip
+    def for_sequence(
+        cls,
+        seq,
+        config: TrackerConfig = TrackerConfig(),
+        *,
+        dims=None,
+        frame: int = 0,
+        pose=None,
+        calibrate: bool | None = None,
+        **kw,
+    ) -> "Tracker":
         """A tracker for ``seq`` with the body of :func:`apsojax.calibrate.resolve_body`: lengths from ``dims``
         or from ``frame``'s ground truth; radii calibrated (default: when the lengths were estimated) to
         ``frame``'s images at ``pose`` (the initial pose, default: IK of that frame's ground truth)."""
         from .calibrate import resolve_body
 
-        dims, cal = resolve_body(seq, dims=dims, frame=frame, pose=pose, calibrate=calibrate, fitness=config.fitness,
-                                 observe_config=kw.get("observe_config"))  # fmt: skip
+        dims, cal = resolve_body(
+            seq,
+            dims=dims,
+            frame=frame,
+            pose=pose,
+            calibrate=calibrate,
+            fitness=config.fitness,
+            observe_config=kw.get("observe_config"),
+        )
         tracker = cls(seq.cameras, dims, config, up=seq.up, **kw)
         tracker.calibration = cal
         return tracker
@@ -169,8 +198,21 @@ class Tracker:
         """One frame for every trial in ``states`` (one compiled call; sharded over ``mesh`` if given)."""
         return frame_program(self.problem(obs), self.params, states, self.config, mesh)
 
-    def run(self, seq, pose0=None, *, trials: int = 1, seed: int = 0, start: int = 0, stop: int | None = None,
-            progress: bool = True, batch: bool = True, devices=None, on_frame=None, key=None) -> TrackResult:  # fmt: skip
+    def run(
+        self,
+        seq,
+        pose0=None,
+        *,
+        trials: int = 1,
+        seed: int = 0,
+        start: int = 0,
+        stop: int | None = None,
+        progress: bool = True,
+        batch: bool = True,
+        devices=None,
+        on_frame=None,
+        key=None,
+    ) -> TrackResult:
         """Track frames ``start+1 .. stop-1`` of ``seq`` from ``pose0`` at frame ``start`` (default: IK of the
         ground truth there); frames are read from disk one at a time.
 
@@ -208,8 +250,18 @@ class Tracker:
                 on_frame(f, rec, seconds[-1])
         return TrackResult.from_records(records, seconds, np.asarray(frames))
 
-    def run_chunks(self, seq, chunks: int, *, trials: int = 1, seed: int = 0, start: int = 0,
-                   stop: int | None = None, progress: bool = True, devices=None) -> TrackResult:  # fmt: skip
+    def run_chunks(
+        self,
+        seq,
+        chunks: int,
+        *,
+        trials: int = 1,
+        seed: int = 0,
+        start: int = 0,
+        stop: int | None = None,
+        progress: bool = True,
+        devices=None,
+    ) -> TrackResult:
         """Track ``start .. stop-1`` as ``chunks`` independent pieces run side by side (one program per step
         of all chunks, sharded over ``devices`` by chunk), for long sequences on many devices.
 
@@ -227,14 +279,19 @@ class Tracker:
         bounds = np.linspace(start, stop, chunks + 1).round().astype(int)
         firsts, length = bounds[:-1], int(np.max(np.diff(bounds)))
         key = jax.random.key(seed)
-        states = jax.tree.map(lambda *a: jnp.stack(a), *[
-            self.init(self.pose_from_ground_truth(seq, int(f)), trials, key=jax.random.fold_in(key, c))
-            for c, f in enumerate(firsts)])  # fmt: skip
+        states = jax.tree.map(
+            lambda *a: jnp.stack(a),
+            *[
+                self.init(self.pose_from_ground_truth(seq, int(f)), trials, key=jax.random.fold_in(key, c))
+                for c, f in enumerate(firsts)
+            ],
+        )
         mesh = trial_mesh(chunks, devices)
         per_chunk: list[list] = [[] for _ in range(chunks)]
         seconds, cache = [], {}
-        for i in tqdm(range(1, length), desc=f"{self.config.method} {seq.name} ×{chunks}", disable=not progress,
-                      unit="step"):  # fmt: skip
+        for i in tqdm(
+            range(1, length), desc=f"{self.config.method} {seq.name} ×{chunks}", disable=not progress, unit="step"
+        ):
             # a chunk that has ended re-tracks its last frame (results dropped below)
             frame = [min(int(f) + i, int(b) - 1) for f, b in zip(firsts, bounds[1:])]
             cache = {f: cache[f] if f in cache else self.observations(seq, f) for f in set(frame)}

@@ -290,11 +290,16 @@ def terms(
         E1, E2 = jnp.sum(Rs * model.seg_e1[:, None, :], -1), jnp.sum(Rs * model.seg_e2[:, None, :], -1)
         u, r0, r1 = model.surf_u, body.seg_radii[:, :1], body.seg_radii[:, 1:]
         rad = r0 + u * (r1 - r0)  # (S, P)
-        X = [A[:, i, None] + u * (B - A)[:, i, None] + rad * (model.surf_cos * E1[:, i, None]
-                                                              + model.surf_sin * E2[:, i, None]) for i in range(3)]
+        X = [
+            A[:, i, None]
+            + u * (B - A)[:, i, None]
+            + rad * (model.surf_cos * E1[:, i, None] + model.surf_sin * E2[:, i, None])
+            for i in range(3)
+        ]
         # project every surface point into every camera: (C, S, P)
-        Xc = [cams.t[:, i, None, None] + sum(cams.R[:, i, j, None, None] * X[j][None] for j in range(3))
-              for i in range(3)]  # fmt: skip
+        Xc = [
+            cams.t[:, i, None, None] + sum(cams.R[:, i, j, None, None] * X[j][None] for j in range(3)) for i in range(3)
+        ]
         ok = Xc[2] > _NEAR_MM
         iz = 1.0 / jnp.where(ok, Xc[2], 1.0)
         s_val = _sample(cams, obs.silhouette, Xc[0] * iz, Xc[1] * iz, ok)
@@ -339,8 +344,16 @@ class FixedPart(NamedTuple):
     covered: Float[Array, "C Kc"]  # image silhouette covered by every segment outside seg_index
 
 
-def fixed_part(model: Model, cams: Cameras, obs: Observations, pose, seg_weights, seg_index, seg_valid,
-               config: FitnessConfig = FitnessConfig()) -> FixedPart:  # fmt: skip
+def fixed_part(
+    model: Model,
+    cams: Cameras,
+    obs: Observations,
+    pose,
+    seg_weights,
+    seg_index,
+    seg_valid,
+    config: FitnessConfig = FitnessConfig(),
+) -> FixedPart:
     """Evaluate, once at ``pose``, what the segments outside ``seg_index`` contribute (2d sampler only).
 
     With ``fp = fixed_part(...)`` and any pose that differs from ``pose`` only in DOFs that move nothing but
@@ -361,8 +374,9 @@ def fixed_part(model: Model, cams: Cameras, obs: Observations, pose, seg_weights
     return FixedPart(seg_index, seg_valid, jnp.where(seg_valid, w_seg[seg_index], 0.0), sums, covered)
 
 
-def partial_terms(model: Model, cams: Cameras, obs: Observations, pose, fixed: FixedPart,
-                  config: FitnessConfig = FitnessConfig()) -> Terms:  # fmt: skip
+def partial_terms(
+    model: Model, cams: Cameras, obs: Observations, pose, fixed: FixedPart, config: FitnessConfig = FitnessConfig()
+) -> Terms:
     """:func:`terms` evaluating only the moving segments of ``fixed`` (see :func:`fixed_part`)."""
     R, t = fk(model.body, pose)
     idx = fixed.seg_index

@@ -83,8 +83,9 @@ class Hierarchy(eqx.Module):
     def build(cls, steps, scoring: Literal["placed", "whole"] = "placed") -> "Hierarchy":
         """The hierarchy of ``steps`` (a sequence of `Step`), each scoring the segments placed so far
         (``"placed"``) or the whole body (``"whole"``, the paper's). Names, DOFs and segments are checked."""
-        steps = tuple(Step(str(s.name), tuple(s.dofs), tuple(s.segments), tuple(float(r) for r in s.half_range))
-                      for s in steps)  # fmt: skip
+        steps = tuple(
+            Step(str(s.name), tuple(s.dofs), tuple(s.segments), tuple(float(r) for r in s.half_range)) for s in steps
+        )
         _check(steps, scoring)
         D = max(len(s.dofs) for s in steps)
         n = len(steps)
@@ -105,8 +106,9 @@ class Hierarchy(eqx.Module):
             else:
                 w[k, [seg_i[x] for x in placed]] = 1.0
         groups = partial_layout(steps, w)
-        return cls(jnp.asarray(idx), jnp.asarray(valid), jnp.asarray(rng, jnp.float32), jnp.asarray(w),
-                   steps, scoring, groups)  # fmt: skip
+        return cls(
+            jnp.asarray(idx), jnp.asarray(valid), jnp.asarray(rng, jnp.float32), jnp.asarray(w), steps, scoring, groups
+        )
 
     @property
     def n_steps(self) -> int:

@@ -131,11 +131,13 @@ def fit_sequence(
     poses, rms, mx = [], [], []
     prev = None
     for f in range(joints.shape[0]):
-        r = fit_pose(body, joints[f], n_starts=n_starts, prior_mm_per_rad=prior_mm_per_rad, max_steps=max_steps,
-                     seed=seed + f)  # fmt: skip
+        r = fit_pose(
+            body, joints[f], n_starts=n_starts, prior_mm_per_rad=prior_mm_per_rad, max_steps=max_steps, seed=seed + f
+        )
         if prev is not None:
-            warm = fit_pose(body, joints[f], guess=prev, n_starts=1, prior_mm_per_rad=prior_mm_per_rad,
-                            max_steps=max_steps)  # fmt: skip
+            warm = fit_pose(
+                body, joints[f], guess=prev, n_starts=1, prior_mm_per_rad=prior_mm_per_rad, max_steps=max_steps
+            )
             r = warm if float(warm.rms_mm) <= float(r.rms_mm) else r
         prev = r.pose
         poses.append(r.pose)

@@ -40,11 +40,21 @@ __all__ = [
 
 #: The 15 joints of DATASET.md / HumanEva, in order.
 JOINT_NAMES: tuple[str, ...] = (
-    "pelvis", "thorax", "head",
-    "lshoulder", "lelbow", "lwrist",
-    "rshoulder", "relbow", "rwrist",
-    "lhip", "lknee", "lankle",
-    "rhip", "rknee", "rankle",
+    "pelvis",
+    "thorax",
+    "head",
+    "lshoulder",
+    "lelbow",
+    "lwrist",
+    "rshoulder",
+    "relbow",
+    "rwrist",
+    "lhip",
+    "lknee",
+    "lankle",
+    "rhip",
+    "rknee",
+    "rankle",
 )
 
 #: Millimetres per CMU length unit (0.056444 m).
@@ -223,8 +233,9 @@ class _Tokens:
 
     def next(self, what: str) -> str:
         if self.i >= len(self.toks):
-            raise BVHError(f"{self.name}: unexpected end of file in the hierarchy (expected {what}); "
-                           f"the file looks truncated")
+            raise BVHError(
+                f"{self.name}: unexpected end of file in the hierarchy (expected {what}); the file looks truncated"
+            )
         t = self.toks[self.i][0]
         self.i += 1
         return t
@@ -351,7 +362,7 @@ def load_bvh(path: str | os.PathLike) -> BVH:
         raise BVHError(f"{name}: no MOTION section (the file looks truncated)")
 
     # Motion header: "Frames: N" and "Frame Time: t" (tolerating extra spaces / tabs / "Frames:N").
-    rest = lines[motion_line + 1:]
+    rest = lines[motion_line + 1 :]
     pos = 0
 
     def header(key: str) -> tuple[str, int]:
@@ -385,14 +396,15 @@ def load_bvh(path: str | os.PathLike) -> BVH:
 
     data_lines = [(motion_line + 2 + pos + i, s) for i, s in enumerate(rest[pos:]) if s.strip()]
     if len(data_lines) != n_frames:
-        raise BVHError(f"{name}: header says Frames: {n_frames} but the file has {len(data_lines)} motion "
-                       f"lines" + (" (truncated?)" if len(data_lines) < n_frames else ""))
+        raise BVHError(
+            f"{name}: header says Frames: {n_frames} but the file has {len(data_lines)} motion "
+            f"lines" + (" (truncated?)" if len(data_lines) < n_frames else "")
+        )
     motion = np.empty((n_frames, n_ch))
     for f, (ln, s) in enumerate(data_lines):
         vals = s.split()
         if len(vals) != n_ch:
-            raise BVHError(f"{name}, line {ln}: frame {f} has {len(vals)} values, expected {n_ch} "
-                           f"(one per channel)")
+            raise BVHError(f"{name}, line {ln}: frame {f} has {len(vals)} values, expected {n_ch} (one per channel)")
         try:
             motion[f] = [float(v) for v in vals]
         except ValueError:
@@ -433,20 +445,36 @@ _MAP_MB2 = {
     "pelvis": ("mid", "LeftUpLeg", "RightUpLeg"),
     "thorax": "Neck",
     "head": ("head", "Head"),
-    "lshoulder": "LeftArm", "lelbow": "LeftForeArm", "lwrist": "LeftHand",
-    "rshoulder": "RightArm", "relbow": "RightForeArm", "rwrist": "RightHand",
-    "lhip": "LeftUpLeg", "lknee": "LeftLeg", "lankle": "LeftFoot",
-    "rhip": "RightUpLeg", "rknee": "RightLeg", "rankle": "RightFoot",
+    "lshoulder": "LeftArm",
+    "lelbow": "LeftForeArm",
+    "lwrist": "LeftHand",
+    "rshoulder": "RightArm",
+    "relbow": "RightForeArm",
+    "rwrist": "RightHand",
+    "lhip": "LeftUpLeg",
+    "lknee": "LeftLeg",
+    "lankle": "LeftFoot",
+    "rhip": "RightUpLeg",
+    "rknee": "RightLeg",
+    "rankle": "RightFoot",
 }
 # cmuconvert-max naming (135_04.bvh): 'lowerneck' is the base of the neck.
 _MAP_MAX = {
     "pelvis": ("mid", "LeftHip", "RightHip"),
     "thorax": "lowerneck",
     "head": ("head", "Head"),
-    "lshoulder": "LeftShoulder", "lelbow": "LeftElbow", "lwrist": "LeftWrist",
-    "rshoulder": "RightShoulder", "relbow": "RightElbow", "rwrist": "RightWrist",
-    "lhip": "LeftHip", "lknee": "LeftKnee", "lankle": "LeftAnkle",
-    "rhip": "RightHip", "rknee": "RightKnee", "rankle": "RightAnkle",
+    "lshoulder": "LeftShoulder",
+    "lelbow": "LeftElbow",
+    "lwrist": "LeftWrist",
+    "rshoulder": "RightShoulder",
+    "relbow": "RightElbow",
+    "rwrist": "RightWrist",
+    "lhip": "LeftHip",
+    "lknee": "LeftKnee",
+    "lankle": "LeftAnkle",
+    "rhip": "RightHip",
+    "rknee": "RightKnee",
+    "rankle": "RightAnkle",
 }
 
 
@@ -471,8 +499,9 @@ def skeleton_kind(bvh: BVH) -> str:
     # Report the missing joints of the closer mapping.
     best = min((_MAP_MB2, _MAP_MAX), key=lambda m: len(_needed(m) - names))
     missing = sorted(_needed(best) - names)
-    raise BVHError(f"{bvh.path or '<bvh>'}: cannot map the skeleton to the 15 joints; missing joint(s) "
-                   f"{', '.join(missing)}")
+    raise BVHError(
+        f"{bvh.path or '<bvh>'}: cannot map the skeleton to the 15 joints; missing joint(s) {', '.join(missing)}"
+    )
 
 
 def joints15(bvh: BVH, frames=None, *, scale_mm: float = CMU_UNIT_MM, axes: str = "cmu") -> np.ndarray:
@@ -541,8 +570,9 @@ def resample(x: np.ndarray, src_fps: float, dst_fps: float) -> np.ndarray:
     return out.astype(xf.dtype, copy=False)
 
 
-def load_clip(path: str | os.PathLike, fps: float = 30.0, start: int = 1, stop: int | None = None
-              ) -> tuple[np.ndarray, float]:
+def load_clip(
+    path: str | os.PathLike, fps: float = 30.0, start: int = 1, stop: int | None = None
+) -> tuple[np.ndarray, float]:
     """Joints of a BVH clip, resampled: ``(joints (F, 15, 3) float32 mm in the dataset world, fps)``.
 
     ``start`` / ``stop`` are file frame indices (``stop`` exclusive, ``None`` = to the end) taken *before*

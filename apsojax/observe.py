@@ -194,9 +194,7 @@ def _exposure_fit(image: np.ndarray, plate: np.ndarray, config: ObserveConfig) -
 def _fill_small_holes(mask: np.ndarray, max_area: int) -> np.ndarray:
     if max_area <= 0:
         return mask
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(
-        np.where(mask > 0, 0, 255).astype(np.uint8), connectivity=4
-    )
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(np.where(mask > 0, 0, 255).astype(np.uint8), connectivity=4)
     if n <= 1:
         return mask
     h, w = mask.shape

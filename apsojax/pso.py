@@ -32,7 +32,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import optimistix as optx
-from jaxtyping import Array, ArrayLike, Bool, Float, Int, PRNGKeyArray, PyTree, Scalar
+from jaxtyping import Array, ArrayLike, Float, Int, PRNGKeyArray, PyTree, Scalar
 
 __all__ = [
     "DEFAULT_DELTA_ALPHA",
@@ -299,9 +299,7 @@ def minimise(fn: FitnessFn, solver: PSO, swarm: Swarm, bounds: Bounds, *, args: 
     p = solver.params
     n_moves = jnp.minimum(n_iterations(p.inertia_start, p.delta_alpha, p.inertia_stop), solver.max_iterations)
     state = solver.init(fn, swarm, args, bounds)
-    state = jax.lax.while_loop(
-        lambda s: s.iteration < n_moves, lambda s: solver.step(fn, s, args, bounds), state
-    )
+    state = jax.lax.while_loop(lambda s: s.iteration < n_moves, lambda s: solver.step(fn, s, args, bounds), state)
     _, result = solver.terminate(fn, state, args, bounds)
     return PSOSolution(state.gbest_x, state.gbest_f, result, state.iteration, state.n_evaluations, state)
 
@@ -415,8 +413,9 @@ class PSOMinimiser(optx.AbstractMinimiser):
         if not isinstance(y, jax.Array):
             raise ValueError("PSOMinimiser needs y0 to be a single array, not a pytree.")
         lower, upper, half_range = self._flat_bounds(y)
-        swarm = init_swarm(self.key, y.reshape(-1), half_range, Bounds(lower, upper), self.n_particles,
-                           include_centre=True)  # fmt: skip
+        swarm = init_swarm(
+            self.key, y.reshape(-1), half_range, Bounds(lower, upper), self.n_particles, include_centre=True
+        )
         s = _unevaluated(swarm)
         x = jnp.clip(s.x, lower, upper)
         f0, aux = self._evaluate(fn, x, y.shape, args)

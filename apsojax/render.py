@@ -50,10 +50,18 @@ _EDGE_STEP_PX = 2.0  # densified outline pieces before distortion, in pixels
 # `observe.silhouette_from_background` rightly removed the legs as shadow — trackers then failed at ~300 mm.
 # Parts still differ from each other (light shirt, mid trousers, bright shoes) so limbs have edges.
 _BASE_GREY = {
-    "pelvis": 175, "torso": 215, "neck": 195, "head": 200,
-    "clavicle": 220, "upperarm": 190, "lowerarm": 200, "hand": 180,
-    "upperleg": 182, "lowerleg": 172, "foot": 235,
-}  # fmt: skip
+    "pelvis": 175,
+    "torso": 215,
+    "neck": 195,
+    "head": 200,
+    "clavicle": 220,
+    "upperarm": 190,
+    "lowerarm": 200,
+    "hand": 180,
+    "upperleg": 182,
+    "lowerleg": 172,
+    "foot": 235,
+}
 _SIDE_OFFSET = {"l": 12, "r": -12}
 _SHADE_AMPLITUDE = 25.0  # grey levels between a segment lit side-on and one pointing at the light
 
@@ -299,9 +307,7 @@ def render_silhouettes(body: Body, cameras: Cameras, pose, *, supersample: int =
 # ------------------------------------------------------------------------------------------------ grey images
 
 
-def textured_background(
-    image_size: tuple[int, int], seed: int | Sequence[int] = 0, clutter: str = "low"
-) -> np.ndarray:
+def textured_background(image_size: tuple[int, int], seed: int | Sequence[int] = 0, clutter: str = "low") -> np.ndarray:
     """A textured mid-grey plate `(H, W)` uint8: multi-scale smoothed noise plus rectangles as clutter.
 
     `clutter="low"` gives a few faint rectangles, `"high"` many contrasting ones and stronger texture (harder

@@ -22,7 +22,8 @@ from __future__ import annotations
 import math
 import numbers
 import struct
-from collections.abc import Iterable, Iterator, Sequence as SequenceABC
+from collections.abc import Iterable, Iterator
+from collections.abc import Sequence as SequenceABC
 from pathlib import Path
 from typing import Any
 
@@ -85,8 +86,9 @@ def _is_number(v: Any) -> bool:
 def _check_metadata(where: Path | str, data: Any) -> dict[str, Any]:
     """Checked and normalised sequence.yaml content; `where` names the file in messages."""
     if not isinstance(data, dict):
-        raise SequenceError(f"{where}: expected a mapping of keys (name, fps, frames, cameras, ...), got "
-                            f"{type(data).__name__}")
+        raise SequenceError(
+            f"{where}: expected a mapping of keys (name, fps, frames, cameras, ...), got {type(data).__name__}"
+        )
     missing = [k for k in _REQUIRED_KEYS if k not in data]
     if missing:
         raise SequenceError(f"{where}: missing required key(s) {missing}")
@@ -110,22 +112,14 @@ def _check_metadata(where: Path | str, data: Any) -> dict[str, Any]:
     if dup:
         raise SequenceError(f"{where}: 'cameras' lists {dup} more than once")
     up = data.get("up", [0.0, 0.0, 1.0])
-    if (
-        not isinstance(up, (list, tuple))
-        or len(up) != 3
-        or not all(_is_number(v) and math.isfinite(v) for v in up)
-    ):
+    if not isinstance(up, (list, tuple)) or len(up) != 3 or not all(_is_number(v) and math.isfinite(v) for v in up):
         raise SequenceError(f"{where}: 'up' must be a list of 3 finite numbers, got {up!r}")
     up = np.asarray(up, dtype=np.float64)
     norm = float(np.linalg.norm(up))
     if norm == 0.0:
         raise SequenceError(f"{where}: 'up' must not be the zero vector")
     joint_names = data.get("joint_names", list(JOINT_NAMES))
-    if (
-        not isinstance(joint_names, list)
-        or not joint_names
-        or not all(isinstance(j, str) and j for j in joint_names)
-    ):
+    if not isinstance(joint_names, list) or not joint_names or not all(isinstance(j, str) and j for j in joint_names):
         raise SequenceError(f"{where}: 'joint_names' must be a non-empty list of names, got {joint_names!r}")
     dup = sorted({j for j in joint_names if joint_names.count(j) > 1})
     if dup:
@@ -167,8 +161,7 @@ def _png_size(path: Path) -> tuple[int, int]:
 def _check_size(path: Path, size: tuple[int, int], want: tuple[int, int]) -> None:
     if size != want:
         raise SequenceError(
-            f"{path}: image is {size[0]}x{size[1]} (width x height) but calibration.yaml says "
-            f"{want[0]}x{want[1]}"
+            f"{path}: image is {size[0]}x{size[1]} (width x height) but calibration.yaml says {want[0]}x{want[1]}"
         )
 
 
@@ -256,16 +249,19 @@ class Sequence:
             for cam in self.camera_names:
                 plate = self._background_file(cam)
                 if not plate.is_file():
-                    raise SequenceError(f"{plate}: background plate of camera {cam!r} not found "
-                                        "(backgrounds/ must hold one per camera)")
+                    raise SequenceError(
+                        f"{plate}: background plate of camera {cam!r} not found (backgrounds/ must hold one per camera)"
+                    )
                 _check_size(plate, _png_size(plate), self.image_size)
         self.has_silhouettes: bool = (path / "silhouettes").is_dir()
         if self.has_silhouettes:
             for cam in self.camera_names:
                 first = path / "silhouettes" / cam / _frame_file(0)
                 if not first.parent.is_dir():
-                    raise SequenceError(f"{first.parent}: silhouette folder of camera {cam!r} not found "
-                                        "(silhouettes/ must hold one per camera)")
+                    raise SequenceError(
+                        f"{first.parent}: silhouette folder of camera {cam!r} not found "
+                        "(silhouettes/ must hold one per camera)"
+                    )
                 _check_size(first, _png_size(first), self.image_size)
 
         self._gt_file = path / "ground_truth" / "joints.npy"

@@ -124,9 +124,16 @@ def default_cameras(
     """Four HumanEva-like cameras around a clip: a ring of `radius` mm at 1.7 m above the floor, azimuth
     jitter 3° (from `seed`), lens distortion k1 = −0.05, all looking at :func:`camera_target`."""
     return ring_cameras(
-        4, radius=radius, height=floor_height(joints) + 1700.0, target=camera_target(joints),
-        image_size=tuple(image_size), f=f, dist=(-0.05, 0.0, 0.0, 0.0, 0.0), jitter_deg=3.0, seed=seed,
-    )  # fmt: skip
+        4,
+        radius=radius,
+        height=floor_height(joints) + 1700.0,
+        target=camera_target(joints),
+        image_size=tuple(image_size),
+        f=f,
+        dist=(-0.05, 0.0, 0.0, 0.0, 0.0),
+        jitter_deg=3.0,
+        seed=seed,
+    )
 
 
 def _cut_off(body: Body, cameras: Cameras, poses: np.ndarray) -> np.ndarray:
@@ -199,8 +206,11 @@ def sequence_from_bvh(
     poses = np.asarray(fit.pose, dtype=np.float32)
     rms = np.asarray(fit.rms_mm, dtype=np.float64)
     if rms.max() > 30.0:
-        warnings.warn(f"{bvh_path.name}: the render body fits the mocap joints badly in some frame "
-                      f"(IK residual RMS up to {rms.max():.1f} mm)", stacklevel=2)  # fmt: skip
+        warnings.warn(
+            f"{bvh_path.name}: the render body fits the mocap joints badly in some frame "
+            f"(IK residual RMS up to {rms.max():.1f} mm)",
+            stacklevel=2,
+        )
 
     user_cameras = cameras is not None
     radius = 4000.0
@@ -230,9 +240,19 @@ def sequence_from_bvh(
         shutil.rmtree(partial)
     _say(progress, f"rendering {len(poses)} frames x {cameras.n} views {cameras.image_size} into {out_dir}")
     render_sequence(
-        partial, body, cameras, poses, fps=fps, name=name, background_seed=seed, clutter=clutter,
-        noise_sigma=noise_sigma, blur_sigma=blur_sigma, joints=False, source=source,
-    )  # fmt: skip
+        partial,
+        body,
+        cameras,
+        poses,
+        fps=fps,
+        name=name,
+        background_seed=seed,
+        clutter=clutter,
+        noise_sigma=noise_sigma,
+        blur_sigma=blur_sigma,
+        joints=False,
+        source=source,
+    )
     (partial / "ground_truth").mkdir(exist_ok=True)
     np.save(partial / "ground_truth" / "joints.npy", np.asarray(joints, dtype=np.float32))
     np.save(partial / "render_poses.npy", poses)
@@ -269,8 +289,11 @@ def _readme(name, bvh_path, file_frames, fps, rb: RenderBody, rms, cameras, cut,
     w, h = cameras.image_size
     centres = np.asarray(cameras.centers)
     ring = float(np.mean(np.linalg.norm(centres[:, :2] - centres[:, :2].mean(0), axis=1)))
-    inside = ("The subject's silhouette stays inside every view in every frame." if not cut.any() else
-              f"WARNING: the silhouette touches an image border in {int(cut.sum())} (frame, view) pairs.")  # fmt: skip
+    inside = (
+        "The subject's silhouette stays inside every view in every frame."
+        if not cut.any()
+        else f"WARNING: the silhouette touches an image border in {int(cut.sum())} (frame, view) pairs."
+    )
     return f"""# {name}
 
 Synthetic multi-view sequence made by `apsojax.synth.sequence_from_bvh` from real motion capture.
@@ -296,7 +319,7 @@ keeps the joint-placing lengths of the clip's skeleton (median over frames) but 
   right), which changes both thickness and taper;
 - a fatter torso (x{TORSO_FACTORS[0]} at the waist, x{TORSO_FACTORS[1]} at the chest);
 - hands x{HAND_LENGTH_FACTOR} and feet x{FOOT_LENGTH_FACTOR} longer; head radius
-  x{rb.length_factors['head_radius']:.2f}.
+  x{rb.length_factors["head_radius"]:.2f}.
 
 | segment | tracked radii mm (proximal / distal) | rendered radii mm | factor |
 |---|---|---|---|

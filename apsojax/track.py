@@ -195,12 +195,14 @@ def _step_fitness(problem: Problem, pose, xs: StepInputs, fcfg: FitnessConfig, p
         # the scored segments this step does not move, and the image silhouette covered by every segment but
         # the moving ones, evaluated once at the step's start
         fixed = fixed_part(m, cams, obs, pose, xs.seg_weights, xs.seg_index, xs.seg_valid, fcfg)
-        return lambda X, _: partial_swarm_fitness(m, cams, obs, scatter(pose, xs.dof_index, xs.dof_valid, X), fixed,
-                                                  fcfg)  # fmt: skip
+        return lambda X, _: partial_swarm_fitness(
+            m, cams, obs, scatter(pose, xs.dof_index, xs.dof_valid, X), fixed, fcfg
+        )
     # image silhouette already covered by the segments this step does not score, at the step's start
     covered = coverage(m, cams, obs, pose, xs.seg_weights <= 0) if fcfg.silhouette == "symmetric" else None
-    return lambda X, _: swarm_fitness(m, cams, obs, scatter(pose, xs.dof_index, xs.dof_valid, X), xs.seg_weights,
-                                      fcfg, covered)  # fmt: skip
+    return lambda X, _: swarm_fitness(
+        m, cams, obs, scatter(pose, xs.dof_index, xs.dof_valid, X), xs.seg_weights, fcfg, covered
+    )
 
 
 def track_frame(
@@ -242,8 +244,16 @@ def track_frame(
         pose = scatter_dofs(pose, xs.dof_index, xs.dof_valid, best.x)
         return pose, StepOutputs(2.0 - best.f, xs.level, repeats, best.evaluations, next_level, best.result)
 
-    rows = (hier.dof_index, hier.dof_valid, hier.half_range, hier.seg_weights, params.tau0, params.tau1,
-            state.level, jnp.arange(hier.n_steps, dtype=jnp.int32))  # fmt: skip
+    rows = (
+        hier.dof_index,
+        hier.dof_valid,
+        hier.half_range,
+        hier.seg_weights,
+        params.tau0,
+        params.tau1,
+        state.level,
+        jnp.arange(hier.n_steps, dtype=jnp.int32),
+    )
     # partial evaluation: one scan per run of steps with the same static number of moving segments (the
     # hierarchy's `groups`); otherwise one scan over every step
     groups = hier.groups if use_partial else ((0, hier.n_steps, ((0,),) * hier.n_steps, ((True,),) * hier.n_steps),)
@@ -254,6 +264,14 @@ def track_frame(
         outs.append(out)
     out = StepOutputs(*(jnp.concatenate(a) for a in zip(*outs)))
     f_all = swarm_fitness(problem.model, problem.cameras, problem.observations, pose[None], None, fcfg)[0]
-    record = FrameRecord(pose, joint_positions(body, pose), f_all, out.quality, out.start_level, out.repeats,
-                         jnp.sum(out.evaluations) + 1, out.result)  # fmt: skip
+    record = FrameRecord(
+        pose,
+        joint_positions(body, pose),
+        f_all,
+        out.quality,
+        out.start_level,
+        out.repeats,
+        jnp.sum(out.evaluations) + 1,
+        out.result,
+    )
     return TrackState(pose, state.pose, out.next_level, state.key, state.frame + 1), record

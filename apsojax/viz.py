@@ -127,9 +127,13 @@ def plot_inertia(
     bounds = np.concatenate([[lv_vals[0] - 0.5], 0.5 * (lv_vals[1:] + lv_vals[:-1]), [lv_vals[-1] + 0.5]])
     half = 0.5 * (frames[1] - frames[0]) if len(frames) > 1 else 0.5
     im = top.imshow(
-        w[0].T, aspect="auto", interpolation="nearest", cmap=cmap, norm=BoundaryNorm(bounds, cmap.N),
+        w[0].T,
+        aspect="auto",
+        interpolation="nearest",
+        cmap=cmap,
+        norm=BoundaryNorm(bounds, cmap.N),
         extent=(frames[0] - half, frames[-1] + half, n_steps - 0.5, -0.5),
-    )  # fmt: skip
+    )
     top.set_yticks(range(n_steps), list(step_names)[:n_steps], fontsize="small")
     top.set_title(f"{title} (trial 0)")
     cb = fig.colorbar(im, ax=top, ticks=list(levels), pad=0.01)
@@ -137,8 +141,9 @@ def plot_inertia(
     mean = w.mean(2)  # (trials, frames)
     bottom.plot(frames, mean.mean(0), color="tab:red", label=f"APSO, mean over steps ({lv.shape[0]} trials)")
     if lv.shape[0] > 1:
-        bottom.fill_between(frames, mean.mean(0) - mean.std(0), mean.mean(0) + mean.std(0), color="tab:red",
-                            alpha=0.2, lw=0)  # fmt: skip
+        bottom.fill_between(
+            frames, mean.mean(0) - mean.std(0), mean.mean(0) + mean.std(0), color="tab:red", alpha=0.2, lw=0
+        )
     bottom.axhline(levels[-1], color="tab:blue", ls="--", label=f"HPSO (A = {levels[-1]:g})")
     bottom.set_ylim(0, levels[-1] * 1.1)
     bottom.set_xlabel("frame")
@@ -172,8 +177,13 @@ def _model_pixels(body: Body, cams: Cameras, pose):
     S, P = pts.shape[0], pts.shape[1]
     joints = joint_positions(body, pose)
     uv, valid = project(cams, jnp.concatenate([pts.reshape(-1, 3), joints], axis=0))
-    return (uv[:, : S * P].reshape(cams.n, S, P, 2), valid[:, : S * P].reshape(cams.n, S, P),
-            uv[:, S * P:], valid[:, S * P:], joints)  # fmt: skip
+    return (
+        uv[:, : S * P].reshape(cams.n, S, P, 2),
+        valid[:, : S * P].reshape(cams.n, S, P),
+        uv[:, S * P :],
+        valid[:, S * P :],
+        joints,
+    )
 
 
 @eqx.filter_jit
@@ -317,10 +327,18 @@ def overlay_frames(
             tuv, tvalid = (np.asarray(a) for a in _points_pixels(cameras, jnp.asarray(truth[i])))
             err = f"  {np.linalg.norm(est - truth[i], axis=-1).mean():.0f} mm"
         views = [
-            _draw(_bgr(images[c]), circles[c], cvalid[c], joints[c], jvalid[c], MODEL_COLOR,
-                  None if tuv is None else tuv[c], None if tvalid is None else tvalid[c])
+            _draw(
+                _bgr(images[c]),
+                circles[c],
+                cvalid[c],
+                joints[c],
+                jvalid[c],
+                MODEL_COLOR,
+                None if tuv is None else tuv[c],
+                None if tvalid is None else tvalid[c],
+            )
             for c in range(cameras.n)
-        ]  # fmt: skip
+        ]
         labels = [f"{name}  frame {int(f)}{err}" for name in cameras.names]
         tile = tile_views(views, labels)
         path = out_dir / f"frame_{int(f):06d}.png"

@@ -58,10 +58,10 @@ sys.path.insert(0, str(HERE.parent / "tests"))
 from helpers import count_compiles, frame_compiles  # noqa: E402  (JAX's compile log, by function name)
 
 import apsojax  # noqa: E402
+from apsojax import Tracker, TrackerConfig  # noqa: E402
 from apsojax.cameras import Cameras  # noqa: E402
 from apsojax.fitness import FitnessConfig, Observations, evaluate, make_model  # noqa: E402
 from apsojax.results import git_commit, machine  # noqa: E402
-from apsojax import Tracker, TrackerConfig  # noqa: E402
 
 SEED = 0
 FRAME = 1  # observations of this frame; the search of sections 2-4 starts from the IK of frame 0
@@ -74,8 +74,7 @@ FITNESS_CONFIGS = {
 }
 BODYTRACK_CONFIGS = {
     "bodytrack-equivalent (symmetric, 2d, 250+250)": FitnessConfig(surface_points=250, edge_points=250),
-    "bodytrack-equivalent (paper, 2d, 250+250)": FitnessConfig(silhouette="paper", surface_points=250,
-                                                               edge_points=250),  # fmt: skip
+    "bodytrack-equivalent (paper, 2d, 250+250)": FitnessConfig(silhouette="paper", surface_points=250, edge_points=250),
 }
 
 
@@ -182,12 +181,15 @@ class Bench:
         (configuration, trials per call) is new, and never per frame."""
         key = (tracker.config, trials if batch else 1)
         with count_compiles() as counts:
-            r = tracker.run(self.seq, self.pose0, trials=trials, seed=SEED, stop=frames + 1, progress=False,
-                            batch=batch)  # fmt: skip
+            r = tracker.run(
+                self.seq, self.pose0, trials=trials, seed=SEED, stop=frames + 1, progress=False, batch=batch
+            )
         traces = frame_compiles(counts)
         expected = 0 if key in self.traced else 1
-        assert traces == expected, (f"frame program compiled {traces} times over {frames} frames for "
-                                    f"{tracker.config.method}/{trials} trials, expected {expected}")  # fmt: skip
+        assert traces == expected, (
+            f"frame program compiled {traces} times over {frames} frames for "
+            f"{tracker.config.method}/{trials} trials, expected {expected}"
+        )
         self.traced.add(key)
         return r, traces
 
@@ -215,8 +217,9 @@ def check_layout(cfg: FitnessConfig, model) -> None:
     S = model.seg_area.shape[0]
     sil = S * model.grid_u.shape[0] if cfg.sampler == "2d" else S * model.surf_u.shape[0]
     read = sil + S * 2 * model.edge_u.shape[0]
-    assert read == cfg.samples_per_view(), f"{cfg}: model reads {read} samples per view, samples_per_view() says " \
-                                           f"{cfg.samples_per_view()}"  # fmt: skip
+    assert read == cfg.samples_per_view(), (
+        f"{cfg}: model reads {read} samples per view, samples_per_view() says {cfg.samples_per_view()}"
+    )
 
 
 def fitness_rate(b: Bench, cfg: FitnessConfig, n: int, cams=None, obs=None) -> dict:
@@ -240,14 +243,18 @@ def fitness_rate(b: Bench, cfg: FitnessConfig, n: int, cams=None, obs=None) -> d
 def section_fitness(b: Bench, rep: Report) -> None:
     s = b.s
     C = b.tracker.cameras.n
-    rep("## 1. Fitness throughput", "",
+    rep(
+        "## 1. Fitness throughput",
+        "",
         f"`apsojax.fitness.evaluate` (jitted, whole-body scoring) on frame {FRAME}'s observations, {C} views "
         f"{b.seq.cameras.width}×{b.seq.cameras.height}; swarms uniform in the HPSO search box around frame "
         f"{FRAME}'s IK pose (seed {SEED}). Samples/eval = (samples_per_view() + coverage points for the "
         "symmetric term) × views; projections/eval (3d sampler) = surface_points × views (the 2d sampler "
         "projects only the 2 axis ends of each cone per view, so it has no per-sample projection). 'first call "
         "s' is the warm-up call: it includes compilation unless the same program was compiled earlier in the "
-        "run.", "")
+        "run.",
+        "",
+    )
     log("section 1: C floor probe")
     try:
         fl = floor.measure(n_points=1000, n_evals=s.floor_evals, repeats=s.floor_repeats, frame=FRAME)
@@ -265,48 +272,121 @@ def section_fitness(b: Bench, rep: Report) -> None:
             ppe = cfg.surface_points * C if cfg.sampler == "3d" else None
             sps = spe * r["evals_per_s"]
             pps = ppe * r["evals_per_s"] if ppe else None
-            r.update(config=name, samples_per_eval=spe, samples_per_s=sps, projections_per_eval=ppe,
-                     projections_per_s=pps)  # fmt: skip
+            r.update(
+                config=name, samples_per_eval=spe, samples_per_s=sps, projections_per_eval=ppe, projections_per_s=pps
+            )
             raw.append(r)
-            rows.append([name, n, fmt(r["compile_s"], 2), r["repeats"], fmt(r["median_s"] * 1e3),
-                         fmt(r["evals_per_s"]), fmt(r["us_per_eval"]), spe, mega(sps),
-                         "–" if ppe is None else ppe, "–" if pps is None else mega(pps),
-                         fmt(sps / floor_all, 2) if floor_all else "–",
-                         fmt(pps / floor_all, 2) if (floor_all and pps) else "–"])  # fmt: skip
-    rep.table(["fitness", "swarm", "first call s", "repeats", "median ms/call", "evals/s", "µs/eval", "samples/eval",
-               "samples/s", "projections/eval", "projections/s", "samples/s ÷ floor", "projections/s ÷ floor"],
-              rows)  # fmt: skip
+            rows.append(
+                [
+                    name,
+                    n,
+                    fmt(r["compile_s"], 2),
+                    r["repeats"],
+                    fmt(r["median_s"] * 1e3),
+                    fmt(r["evals_per_s"]),
+                    fmt(r["us_per_eval"]),
+                    spe,
+                    mega(sps),
+                    "–" if ppe is None else ppe,
+                    "–" if pps is None else mega(pps),
+                    fmt(sps / floor_all, 2) if floor_all else "–",
+                    fmt(pps / floor_all, 2) if (floor_all and pps) else "–",
+                ]
+            )
+    rep.table(
+        [
+            "fitness",
+            "swarm",
+            "first call s",
+            "repeats",
+            "median ms/call",
+            "evals/s",
+            "µs/eval",
+            "samples/eval",
+            "samples/s",
+            "projections/eval",
+            "projections/s",
+            "samples/s ÷ floor",
+            "projections/s ÷ floor",
+        ],
+        rows,
+    )
     rep.data["fitness"] = raw
     if fl:
-        rep(f"C floor probe (`floor.py`, same run): {fl['n_points']} points × {fl['n_cameras']} cameras × "
+        rep(
+            f"C floor probe (`floor.py`, same run): {fl['n_points']} points × {fl['n_cameras']} cameras × "
             f"{fl['n_evals']} evaluations, median of {fl['repeats']} (gcc {fl['cflags']}); one projection = "
             "3×4 matrix, divide by depth, round and clamp, one silhouette and one edge byte read. The ratios "
-            "above divide by its all-threads projections/s.", "")
-        rep.table(["threads", "median s", "projections/s (median)", "projections/s (best)", "7200-eval frame ms"],
-                  [[r["threads"], f"{r['median_s']:.4f}", mega(r["proj_per_s"]), mega(r["proj_per_s_best"]),
-                    f"{r['frame_ms_7200']:.1f}"] for r in fl["rows"]])  # fmt: skip
+            "above divide by its all-threads projections/s.",
+            "",
+        )
+        rep.table(
+            ["threads", "median s", "projections/s (median)", "projections/s (best)", "7200-eval frame ms"],
+            [
+                [
+                    r["threads"],
+                    f"{r['median_s']:.4f}",
+                    mega(r["proj_per_s"]),
+                    mega(r["proj_per_s_best"]),
+                    f"{r['frame_ms_7200']:.1f}",
+                ]
+                for r in fl["rows"]
+            ],
+        )
         rep.data["floor"] = fl
     # bodytrack comparison
     bt_sps = BODYTRACK_EVALS_PER_S * BODYTRACK_SAMPLES
     rows = []
     for r in raw:
         if r["config"] in BODYTRACK_CONFIGS:
-            rows.append([r["config"], r["n"], r["samples_per_eval"], fmt(r["evals_per_s"]), mega(r["samples_per_s"]),
-                         fmt(r["evals_per_s"] / BODYTRACK_EVALS_PER_S, 2),
-                         fmt(r["samples_per_s"] / bt_sps, 2)])  # fmt: skip
-    rows.append([f"PARSEC bodytrack (quoted: 2 cores, ~{BODYTRACK_SAMPLES:,} samples/eval)", "–",
-                 f"~{BODYTRACK_SAMPLES:,}", fmt(BODYTRACK_EVALS_PER_S), mega(bt_sps), "1", "1"])  # fmt: skip
-    rep("Bodytrack-equivalent sample count (250 silhouette + 250 edge samples requested per view; the 2d grid "
+            rows.append(
+                [
+                    r["config"],
+                    r["n"],
+                    r["samples_per_eval"],
+                    fmt(r["evals_per_s"]),
+                    mega(r["samples_per_s"]),
+                    fmt(r["evals_per_s"] / BODYTRACK_EVALS_PER_S, 2),
+                    fmt(r["samples_per_s"] / bt_sps, 2),
+                ]
+            )
+    rows.append(
+        [
+            f"PARSEC bodytrack (quoted: 2 cores, ~{BODYTRACK_SAMPLES:,} samples/eval)",
+            "–",
+            f"~{BODYTRACK_SAMPLES:,}",
+            fmt(BODYTRACK_EVALS_PER_S),
+            mega(bt_sps),
+            "1",
+            "1",
+        ]
+    )
+    rep(
+        "Bodytrack-equivalent sample count (250 silhouette + 250 edge samples requested per view; the 2d grid "
         "rounds up per segment). PARSEC bodytrack's 121,000 evaluations/s on 2 cores at ~1,900 samples per "
-        "evaluation is a quoted constant, not measured on this machine.", "")
-    rep.table(["fitness", "swarm", "samples/eval (exact)", "evals/s", "samples/s", "evals/s ÷ bodytrack",
-               "samples/s ÷ bodytrack"], rows)  # fmt: skip
+        "evaluation is a quoted constant, not measured on this machine.",
+        "",
+    )
+    rep.table(
+        [
+            "fitness",
+            "swarm",
+            "samples/eval (exact)",
+            "evals/s",
+            "samples/s",
+            "evals/s ÷ bodytrack",
+            "samples/s ÷ bodytrack",
+        ],
+        rows,
+    )
     for name, cfg in {**FITNESS_CONFIGS, **BODYTRACK_CONFIGS}.items():
         along, across, e = cfg.grid()
         sil = f"{along}×{across} grid per segment" if cfg.sampler == "2d" else f"{cfg.surface_points} surface points"
         cov = f" + {cfg.coverage_points} coverage points" if cfg.silhouette == "symmetric" else ""
-        rep(f"- {name}: {sil} + 2×{e} outline samples per segment (18 segments) = {cfg.samples_per_view()} per "
-            f"view{cov}")
+        rep(
+            f"- {name}: {sil} + 2×{e} outline samples per segment (18 segments) = {cfg.samples_per_view()} per "
+            f"view{cov}"
+        )
     rep("")
 
 
@@ -315,12 +395,17 @@ def section_fitness(b: Bench, rep: Report) -> None:
 
 def section_frames(b: Bench, rep: Report) -> None:
     K = b.s.frames
-    rep("## 2. Seconds and evaluations per frame", "",
+    rep(
+        "## 2. Seconds and evaluations per frame",
+        "",
         f"`Tracker.run`, 1 trial, frames 1..{K} from the IK pose of frame 0, default configuration "
         "(symmetric silhouette, 2d sampler, placed scoring, 10 particles). s/frame = median over frames 2.."
         f"{K} (the first includes compilation); compile s = first frame − that median. `traces` = increase of "
-        "compilations of the frame program over the run (JAX's compile log, `tests/helpers.count_compiles`) (asserted: 1 for a new configuration, never per "
-        "frame).", "")
+        "compilations of the frame program over the run (JAX's compile log, `tests/helpers.count_compiles`) "
+        "(asserted: 1 for a new configuration, never per "
+        "frame).",
+        "",
+    )
     rows, raw = [], {}
     for method in ("hpso", "apso"):
         for partial in (True, False):
@@ -331,19 +416,55 @@ def section_frames(b: Bench, rep: Report) -> None:
             med = float(np.median(sec[1:]))
             ev = float(np.mean(r.evaluations))
             raw[(method, partial)] = d = {
-                "method": method, "partial": partial, "frames": len(sec), "seconds": sec.tolist(),
-                "median_s": med, "compile_s": float(sec[0] - med), "evals_per_frame": ev,
-                "evals_per_s": ev / med, "traces": traces, "fitness_mean": float(np.mean(r.fitness)),
-            }  # fmt: skip
+                "method": method,
+                "partial": partial,
+                "frames": len(sec),
+                "seconds": sec.tolist(),
+                "median_s": med,
+                "compile_s": float(sec[0] - med),
+                "evals_per_frame": ev,
+                "evals_per_s": ev / med,
+                "traces": traces,
+                "fitness_mean": float(np.mean(r.fitness)),
+            }
     for (method, partial), d in raw.items():
         full = raw[(method, False)]["median_s"]
-        rows.append([method.upper(), "yes" if partial else "no", d["frames"], compile_cell(d),
-                     fmt(d["median_s"], 3), fmt(min(d["seconds"][1:]), 3), fmt(max(d["seconds"][1:]), 3),
-                     fmt(d["evals_per_frame"]), fmt(d["evals_per_s"]), fmt(1e6 * d["median_s"] / d["evals_per_frame"]),
-                     fmt(full / d["median_s"], 3), fmt(d["fitness_mean"], 4), d["traces"]])  # fmt: skip
-    rep.table(["method", "partial", "frames", "compile s", "s/frame (median)", "min", "max", "evals/frame",
-               "evals/s", "µs/eval", "speed-up vs partial=False", "mean whole-body fitness", "traces"],
-              rows, "ll" + "r" * 11)  # fmt: skip
+        rows.append(
+            [
+                method.upper(),
+                "yes" if partial else "no",
+                d["frames"],
+                compile_cell(d),
+                fmt(d["median_s"], 3),
+                fmt(min(d["seconds"][1:]), 3),
+                fmt(max(d["seconds"][1:]), 3),
+                fmt(d["evals_per_frame"]),
+                fmt(d["evals_per_s"]),
+                fmt(1e6 * d["median_s"] / d["evals_per_frame"]),
+                fmt(full / d["median_s"], 3),
+                fmt(d["fitness_mean"], 4),
+                d["traces"],
+            ]
+        )
+    rep.table(
+        [
+            "method",
+            "partial",
+            "frames",
+            "compile s",
+            "s/frame (median)",
+            "min",
+            "max",
+            "evals/frame",
+            "evals/s",
+            "µs/eval",
+            "speed-up vs partial=False",
+            "mean whole-body fitness",
+            "traces",
+        ],
+        rows,
+        "ll" + "r" * 11,
+    )
     rep.data["frames"] = list(raw.values())
 
 
@@ -352,13 +473,17 @@ def section_frames(b: Bench, rep: Report) -> None:
 
 def section_side_by_side(b: Bench, rep: Report) -> None:
     p, s = b.problem, b.s
-    rep("## 3. One HPSO frame side by side", "",
+    rep(
+        "## 3. One HPSO frame side by side",
+        "",
         f"Frame {FRAME} of the example, every implementation starting from the IK pose of frame {FRAME - 1} with "
         "10 particles × 61 evaluations × 12 steps (+1 whole-body score). apsojax: the jitted frame program "
         f"(`Tracker.step`, 1 trial), warm, median of ≥{s.min_repeats} calls; NumPy and pyswarms: one warm-up "
         f"frame, then the median of {s.side_repeats} frame(s). apsojax's partial evaluation scores per particle "
         "only the segments a step moves; the others score every scored segment (same values up to rounding). "
-        "Final fitness: whole-body `evaluate` (JAX) of each final pose.", "")
+        "Final fitness: whole-body `evaluate` (JAX) of each final pose.",
+        "",
+    )
     rows = {}
     for partial in (True, False):
         log(f"section 3: apsojax partial={partial}")
@@ -370,16 +495,20 @@ def section_side_by_side(b: Bench, rep: Report) -> None:
         r.pop("value")
         _, rec = tr.step(states, p.obs)
         rows[f"apsojax HPSO (partial={partial})"] = {
-            "seconds": r["median_s"], "repeats": r["repeats"], "evaluations": int(rec.evaluations[0]),
-            "pose": np.asarray(rec.pose[0])}  # fmt: skip
+            "seconds": r["median_s"],
+            "repeats": r["repeats"],
+            "evaluations": int(rec.evaluations[0]),
+            "pose": np.asarray(rec.pose[0]),
+        }
     np_args = (p.model_np, p.cams_np, p.obs_np, p.hier_np, p.pso_np, p.pose_start)
     jin = (p.tracker.model, p.tracker.cameras, p.obs)
     comparators = {
         "NumPy HPSO (numpy_hpso.py)": lambda rng: numpy_hpso.numpy_hpso_frame(*np_args, rng),
         "pyswarms + NumPy fitness": lambda rng: pyswarms_hpso.pyswarms_hpso_frame(*np_args, rng, fitness="numpy"),
-        "pyswarms + JAX fitness": lambda rng: pyswarms_hpso.pyswarms_hpso_frame(*np_args, rng, fitness="jax",
-                                                                                 jax_inputs=jin),
-    }  # fmt: skip
+        "pyswarms + JAX fitness": lambda rng: pyswarms_hpso.pyswarms_hpso_frame(
+            *np_args, rng, fitness="jax", jax_inputs=jin
+        ),
+    }
     for name, fn in comparators.items():
         log(f"section 3: {name}")
         fn(np.random.default_rng(SEED + 1))  # warm-up (compiles the JAX fitness for pyswarms + JAX)
@@ -388,8 +517,12 @@ def section_side_by_side(b: Bench, rep: Report) -> None:
             t0 = time.perf_counter()
             pose, ev = fn(np.random.default_rng(SEED))
             secs.append(time.perf_counter() - t0)
-        rows[name] = {"seconds": statistics.median(secs), "repeats": len(secs), "evaluations": ev,
-                      "pose": np.asarray(pose)}  # fmt: skip
+        rows[name] = {
+            "seconds": statistics.median(secs),
+            "repeats": len(secs),
+            "evaluations": ev,
+            "pose": np.asarray(pose),
+        }
     names = list(rows)
     poses = jnp.asarray(np.stack([rows[n]["pose"] for n in names] + [p.pose_start, p.pose_gt]))
     f = np.asarray(evaluate(p.tracker.model, p.tracker.cameras, p.obs, poses, None, p.tracker.config.fitness))
@@ -397,16 +530,45 @@ def section_side_by_side(b: Bench, rep: Report) -> None:
     table, raw = [], []
     for i, n in enumerate(names):
         d = rows[n]
-        table.append([n, d["repeats"], fmt(d["seconds"], 3), d["evaluations"],
-                      fmt(1e6 * d["seconds"] / d["evaluations"]), f"{f[i]:.4f}",
-                      fmt(d["seconds"] / base["seconds"], 3)])  # fmt: skip
-        raw.append({"name": n, "seconds": d["seconds"], "repeats": d["repeats"], "evaluations": d["evaluations"],
-                    "fitness": float(f[i]), "ratio_vs_apsojax": d["seconds"] / base["seconds"],
-                    "pose": d["pose"].tolist()})  # fmt: skip
-    rep.table(["implementation", "repeats", "s/frame", "evaluations", "µs/eval", "final whole-body fitness",
-               "× apsojax s/frame"], table)  # fmt: skip
-    rep(f"Whole-body fitness at the start pose (IK of frame {FRAME - 1}): {f[-2]:.4f}; at frame {FRAME}'s IK pose: "
-        f"{f[-1]:.4f}. Different random streams, so final poses differ.", "")
+        table.append(
+            [
+                n,
+                d["repeats"],
+                fmt(d["seconds"], 3),
+                d["evaluations"],
+                fmt(1e6 * d["seconds"] / d["evaluations"]),
+                f"{f[i]:.4f}",
+                fmt(d["seconds"] / base["seconds"], 3),
+            ]
+        )
+        raw.append(
+            {
+                "name": n,
+                "seconds": d["seconds"],
+                "repeats": d["repeats"],
+                "evaluations": d["evaluations"],
+                "fitness": float(f[i]),
+                "ratio_vs_apsojax": d["seconds"] / base["seconds"],
+                "pose": d["pose"].tolist(),
+            }
+        )
+    rep.table(
+        [
+            "implementation",
+            "repeats",
+            "s/frame",
+            "evaluations",
+            "µs/eval",
+            "final whole-body fitness",
+            "× apsojax s/frame",
+        ],
+        table,
+    )
+    rep(
+        f"Whole-body fitness at the start pose (IK of frame {FRAME - 1}): {f[-2]:.4f}; at frame {FRAME}'s IK pose: "
+        f"{f[-1]:.4f}. Different random streams, so final poses differ.",
+        "",
+    )
     rep.data["side_by_side"] = raw
 
 
@@ -415,10 +577,14 @@ def section_side_by_side(b: Bench, rep: Report) -> None:
 
 def section_batched(b: Bench, rep: Report) -> None:
     s = b.s
-    rep("## 4. Batched trials", "",
+    rep(
+        "## 4. Batched trials",
+        "",
         f"`Tracker.run(trials=n)`: one vmapped HPSO frame program per frame (default configuration), frames "
         f"1..{s.batch_frames}; s/frame = median over the frames after the first; {len(jax.devices())} device(s) "
-        "visible (`trial_mesh` shards only over several).", "")
+        "visible (`trial_mesh` shards only over several).",
+        "",
+    )
     tr = b.tracker_for(method="hpso")
     rows, raw, failures = [], [], {}
     one = None
@@ -433,28 +599,64 @@ def section_batched(b: Bench, rep: Report) -> None:
                 failures[n] = str(e).splitlines()[0][:300]
                 log(f"section 4: {n} trials failed: {failures[n]}")
                 raw.append({"trials": n, "batch": batch, "error": str(e).splitlines()[0]})
-                rows.append([n, "vmapped" if batch else "one after another", "–", "–", "failed (see below)",
-                             "–", "–", "–", "–"])  # fmt: skip
+                rows.append(
+                    [n, "vmapped" if batch else "one after another", "–", "–", "failed (see below)", "–", "–", "–", "–"]
+                )
                 continue
             sec = np.asarray(r.seconds)
             med = float(np.median(sec[1:]))
             tfs = n / med
             one = tfs if n == 1 and batch else one
             ev = float(np.sum(r.evaluations[:, 1:]) / (sec.size - 1))
-            d = {"trials": n, "batch": batch, "frames": int(sec.size), "seconds": sec.tolist(), "median_s": med,
-                 "compile_s": float(sec[0] - med), "trial_frames_per_s": tfs, "evals_per_s": ev / med,
-                 "traces": traces}  # fmt: skip
+            d = {
+                "trials": n,
+                "batch": batch,
+                "frames": int(sec.size),
+                "seconds": sec.tolist(),
+                "median_s": med,
+                "compile_s": float(sec[0] - med),
+                "trial_frames_per_s": tfs,
+                "evals_per_s": ev / med,
+                "traces": traces,
+            }
             raw.append(d)
-            rows.append([n, "vmapped" if batch else "one after another", d["frames"], compile_cell(d),
-                         fmt(med, 3), fmt(tfs, 3), fmt(d["evals_per_s"]), fmt(tfs / one, 3) if one else "–",
-                         traces])  # fmt: skip
-    rep.table(["trials", "program", "frames", "compile s", "s/frame (all trials)", "trials × frames / s", "evals/s",
-               "× 1-trial throughput", "traces"], rows, "rl" + "r" * 7)  # fmt: skip
+            rows.append(
+                [
+                    n,
+                    "vmapped" if batch else "one after another",
+                    d["frames"],
+                    compile_cell(d),
+                    fmt(med, 3),
+                    fmt(tfs, 3),
+                    fmt(d["evals_per_s"]),
+                    fmt(tfs / one, 3) if one else "–",
+                    traces,
+                ]
+            )
+    rep.table(
+        [
+            "trials",
+            "program",
+            "frames",
+            "compile s",
+            "s/frame (all trials)",
+            "trials × frames / s",
+            "evals/s",
+            "× 1-trial throughput",
+            "traces",
+        ],
+        rows,
+        "rl" + "r" * 7,
+    )
     if failures:
-        rep("The vmapped program failed to compile for " + ", ".join(map(str, failures)) + " trials; those rows "
+        rep(
+            "The vmapped program failed to compile for " + ", ".join(map(str, failures)) + " trials; those rows "
             "are followed by the same trials run one after another through the 1-trial program "
             "(`Tracker.run(batch=False)`), which is not the batched measurement. Error: `"
-            + next(iter(failures.values())) + "`", "")
+            + next(iter(failures.values()))
+            + "`",
+            "",
+        )
     rep.data["batched"] = raw
 
 
@@ -466,8 +668,9 @@ def rig(cams: Cameras, obs: Observations, n_cameras: int) -> tuple[Cameras, Obse
     more; the observation maps are taken the same way."""
     idx = np.arange(n_cameras) % cams.n
     names = [f"{cams.names[i]}" if k < cams.n else f"{cams.names[i]}_{k // cams.n}" for k, i in enumerate(idx)]
-    new = Cameras(names=names, image_size=cams.image_size, K=cams.K[idx], dist=cams.dist[idx], R=cams.R[idx],
-                  t=cams.t[idx])  # fmt: skip
+    new = Cameras(
+        names=names, image_size=cams.image_size, K=cams.K[idx], dist=cams.dist[idx], R=cams.R[idx], t=cams.t[idx]
+    )
     return new, jax.tree.map(lambda a: a[idx], obs)
 
 
@@ -497,12 +700,16 @@ def section_scaling(b: Bench, rep: Report, png: Path | None) -> None:
     cams, obs = b.tracker.cameras, b.obs
     W, H = cams.image_size
     base = FitnessConfig()
-    rep("## 5. Scaling of the cost per evaluation", "",
+    rep(
+        "## 5. Scaling of the cost per evaluation",
+        "",
         f"`evaluate` (default fitness, whole body) per evaluation. Unless varied: {cams.n} cameras, swarm "
         f"{s.scale_swarm}, surface_points = edge_points = {base.surface_points}, {W}×{H}. Rigs of 1–2 cameras "
         "are the first of the 4; 8 repeats them (maps stacked alike). Image sizes: maps resized with cv2, K "
         "scaled. ns/sample = µs/eval ÷ samples/eval. 'first call s' is small where section 1 (or another row) "
-        "already compiled the same program.", "")
+        "already compiled the same program.",
+        "",
+    )
     cache: dict = {}
 
     def point(n, C, pts, scale):
@@ -529,14 +736,40 @@ def section_scaling(b: Bench, rep: Report, png: Path | None) -> None:
         rows = []
         for x, r in pts:
             label = f"{r['size'][0]}×{r['size'][1]}" if name == "image size" else x
-            rows.append([label, r["n"], r["cameras"], r["samples_per_eval"], fmt(r["compile_s"], 2), r["repeats"],
-                         fmt(r["us_per_eval"]), fmt(r["evals_per_s"]),
-                         fmt(1e3 * r["us_per_eval"] / r["samples_per_eval"]),
-                         f"{r['mean_fitness']:.4f}"])  # fmt: skip
-        rep.table([name, "swarm", "cameras", "samples/eval", "first call s", "repeats", "µs/eval", "evals/s",
-                   "ns/sample", "mean fitness"], rows)  # fmt: skip
-    rep(f"Mean fitness of the swarm at the base point: {ref:.4f} (same poses in every row of a curve but the "
-        "particles one; repeated cameras leave it unchanged, resized maps nearly so).", "")
+            rows.append(
+                [
+                    label,
+                    r["n"],
+                    r["cameras"],
+                    r["samples_per_eval"],
+                    fmt(r["compile_s"], 2),
+                    r["repeats"],
+                    fmt(r["us_per_eval"]),
+                    fmt(r["evals_per_s"]),
+                    fmt(1e3 * r["us_per_eval"] / r["samples_per_eval"]),
+                    f"{r['mean_fitness']:.4f}",
+                ]
+            )
+        rep.table(
+            [
+                name,
+                "swarm",
+                "cameras",
+                "samples/eval",
+                "first call s",
+                "repeats",
+                "µs/eval",
+                "evals/s",
+                "ns/sample",
+                "mean fitness",
+            ],
+            rows,
+        )
+    rep(
+        f"Mean fitness of the swarm at the base point: {ref:.4f} (same poses in every row of a curve but the "
+        "particles one; repeated cameras leave it unchanged, resized maps nearly so).",
+        "",
+    )
     rep.data["scaling"] = {k: [dict(x=x, **{kk: vv for kk, vv in r.items()}) for x, r in v] for k, v in curves.items()}
     if png is not None:
         plot_scaling(curves, png, W, H)
@@ -606,28 +839,40 @@ def main(argv=None) -> int:
     log("setup: sequence, tracker, IK of frames 0 and 1")
     b = Bench(s)
     cmd = "python experiments/bench.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    rep("# apsojax benchmark" + (" (--quick)" if s.quick else ""), "",
-        f"`{cmd.strip()}`", "",
+    rep(
+        "# apsojax benchmark" + (" (--quick)" if s.quick else ""),
+        "",
+        f"`{cmd.strip()}`",
+        "",
         f"- Machine: {machine()}.",
         f"- Git commit: {git_commit()}.",
         f"- Sequence: {b.seq.name} (`apsojax.EXAMPLE`), {b.seq.cameras.n} views "
         f"{b.seq.cameras.width}×{b.seq.cameras.height}, observations of frame {FRAME}.",
         "- Timing: median of repeated calls after a warm-up (compiling) call, each followed by "
-        f"`jax.block_until_ready`; evaluate() rows repeat ≥{s.min_repeats} times and ≥{s.min_seconds} s.", "")
+        f"`jax.block_until_ready`; evaluate() rows repeat ≥{s.min_repeats} times and ≥{s.min_seconds} s.",
+        "",
+    )
     rep.data["settings"] = dataclasses.asdict(s)
     rep.data["machine"] = machine()
     rep.data["commit"] = git_commit()
     png = a.out.with_suffix(".png")
-    sections = {1: lambda: section_fitness(b, rep), 2: lambda: section_frames(b, rep),
-                3: lambda: section_side_by_side(b, rep), 4: lambda: section_batched(b, rep),
-                5: lambda: section_scaling(b, rep, png)}  # fmt: skip
+    sections = {
+        1: lambda: section_fitness(b, rep),
+        2: lambda: section_frames(b, rep),
+        3: lambda: section_side_by_side(b, rep),
+        4: lambda: section_batched(b, rep),
+        5: lambda: section_scaling(b, rep, png),
+    }
     for k in sorted(set(a.sections)):
         t0 = time.perf_counter()
         sections[k]()
         rep.data.setdefault("section_seconds", {})[k] = time.perf_counter() - t0
     total = time.perf_counter() - t_start
-    rep(f"Total wall time {total:.0f} s (sections: "
-        + ", ".join(f"{k}: {v:.0f} s" for k, v in rep.data["section_seconds"].items()) + ").")
+    rep(
+        f"Total wall time {total:.0f} s (sections: "
+        + ", ".join(f"{k}: {v:.0f} s" for k, v in rep.data["section_seconds"].items())
+        + ")."
+    )
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(rep.text())
     log(f"wrote {a.out}" + (f" and {png}" if 5 in a.sections else ""))

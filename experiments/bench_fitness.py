@@ -23,12 +23,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from apsojax import Tracker, TrackerConfig
 from apsojax.fitness import FitnessConfig, evaluate
 from apsojax.hierarchy import hpso_hierarchy
 from apsojax.ik import initial_pose
 from apsojax.results import git_commit, machine
 from apsojax.sequence import load_sequence
-from apsojax import Tracker, TrackerConfig
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "apsojax" / "data" / "example_walk"
 CONFIGS = {
@@ -95,18 +95,26 @@ def main():
             rows.append((name, n, sv, read, cov, compile_s, len(times), med, n / med))
             print(f"  {name:30s} swarm {n:5d}: {med * 1e3:9.3f} ms/call, {n / med:12.0f} evals/s", flush=True)
 
-    print(f"\nSequence {seq.name}: {seq.cameras.n} views, observations of frame 0 (Tracker.observations, no radius "
-          f"calibration); poses uniform in the HPSO search box around the frame-0 pelvis (seed {SEED}).")
+    print(
+        f"\nSequence {seq.name}: {seq.cameras.n} views, observations of frame 0 (Tracker.observations, no radius "
+        f"calibration); poses uniform in the HPSO search box around the frame-0 pelvis (seed {SEED})."
+    )
     print(f"Machine: {machine()}; commit {git_commit()}.")
-    print("Timing: `apsojax.fitness.evaluate` (eqx.filter_jit, whole-body scoring) compiled once by a first call "
-          "(column 'compile s', which includes that call), then repeated calls each followed by "
-          "jax.block_until_ready; median over the repeats.\n")
-    print("| fitness | swarm | samples_per_view() | read/view (sil+edge) | + coverage/view | compile s | repeats "
-          "| median ms/call | evals/s | µs/eval |")
+    print(
+        "Timing: `apsojax.fitness.evaluate` (eqx.filter_jit, whole-body scoring) compiled once by a first call "
+        "(column 'compile s', which includes that call), then repeated calls each followed by "
+        "jax.block_until_ready; median over the repeats.\n"
+    )
+    print(
+        "| fitness | swarm | samples_per_view() | read/view (sil+edge) | + coverage/view | compile s | repeats "
+        "| median ms/call | evals/s | µs/eval |"
+    )
     print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for name, n, sv, read, cov, cs, reps, med, eps in rows:
-        print(f"| {name} | {n} | {sv} | {read} | {cov} | {cs:.1f} | {reps} | {med * 1e3:.3f} | {eps:,.0f} "
-              f"| {1e6 / eps:.1f} |")
+        print(
+            f"| {name} | {n} | {sv} | {read} | {cov} | {cs:.1f} | {reps} | {med * 1e3:.3f} | {eps:,.0f} "
+            f"| {1e6 / eps:.1f} |"
+        )
     for name, fcfg in CONFIGS.items():
         if fcfg.sampler == "2d":
             along, across, e = fcfg.grid()
@@ -114,8 +122,10 @@ def main():
         else:
             _, _, e = fcfg.grid()
             detail = f"{fcfg.surface_points} surface points + 2×{e} outline samples per segment, 18 segments"
-        print(f"- {name}: {detail}" + (f"; {fcfg.coverage_points} coverage points" if fcfg.silhouette == "symmetric"
-                                        else ""))  # fmt: skip
+        print(
+            f"- {name}: {detail}"
+            + (f"; {fcfg.coverage_points} coverage points" if fcfg.silhouette == "symmetric" else "")
+        )
 
 
 if __name__ == "__main__":

@@ -54,8 +54,20 @@ def build() -> ctypes.CDLL:
     lib = ctypes.CDLL(str(so))
     f32p, u8p, f64p = (np.ctypeslib.ndpointer(t, flags="C_CONTIGUOUS") for t in (np.float32, np.uint8, np.float64))
     lib.floor_run.restype = ctypes.c_double
-    lib.floor_run.argtypes = [f32p, ctypes.c_int, f32p, ctypes.c_int, u8p, u8p, ctypes.c_int, ctypes.c_int,
-                              f32p, ctypes.c_int, ctypes.c_int, f64p]  # fmt: skip
+    lib.floor_run.argtypes = [
+        f32p,
+        ctypes.c_int,
+        f32p,
+        ctypes.c_int,
+        u8p,
+        u8p,
+        ctypes.c_int,
+        ctypes.c_int,
+        f32p,
+        ctypes.c_int,
+        ctypes.c_int,
+        f64p,
+    ]
     _LIB = lib
     return lib
 
@@ -93,8 +105,9 @@ def probe_data(n_points: int, n_evals: int, frame: int = 1, seed: int = 0) -> di
     }
 
 
-def measure(n_points: int = 1000, n_evals: int = 7200, threads=None, repeats: int = 5, frame: int = 1,
-            seed: int = 0) -> dict:  # fmt: skip
+def measure(
+    n_points: int = 1000, n_evals: int = 7200, threads=None, repeats: int = 5, frame: int = 1, seed: int = 0
+) -> dict:
     """Time the floor loop; one row per thread count (default: 1 and all usable cores).
 
     Returns ``{"n_points", "n_cameras", "n_evals", "repeats", "cflags", "rows": [...]}``, each row with
@@ -124,17 +137,25 @@ def measure(n_points: int = 1000, n_evals: int = 7200, threads=None, repeats: in
         secs = [run(t, n_evals) for _ in range(repeats)]
         med = statistics.median(secs)
         work = n_points * C * n_evals
-        rows.append({
-            "threads": t,
-            "seconds": secs,
-            "median_s": med,
-            "proj_per_s": work / med,
-            "proj_per_s_best": work / min(secs),
-            "frame_ms_7200": 1e3 * 7200 * n_points * C / (work / med),
-            "checksum": (float(out[0]), float(out[1])),
-        })  # fmt: skip
-    return {"n_points": n_points, "n_cameras": C, "n_evals": n_evals, "repeats": repeats,
-            "cflags": " ".join(CFLAGS), "rows": rows}  # fmt: skip
+        rows.append(
+            {
+                "threads": t,
+                "seconds": secs,
+                "median_s": med,
+                "proj_per_s": work / med,
+                "proj_per_s_best": work / min(secs),
+                "frame_ms_7200": 1e3 * 7200 * n_points * C / (work / med),
+                "checksum": (float(out[0]), float(out[1])),
+            }
+        )
+    return {
+        "n_points": n_points,
+        "n_cameras": C,
+        "n_evals": n_evals,
+        "repeats": repeats,
+        "cflags": " ".join(CFLAGS),
+        "rows": rows,
+    }
 
 
 def main(argv=None) -> int:
@@ -152,14 +173,18 @@ def main(argv=None) -> int:
     except FloorUnavailable as e:
         print(e)
         return 1
-    print(f"floor probe: {r['n_points']} points x {r['n_cameras']} cameras x {r['n_evals']} evaluations, "
-          f"median of {r['repeats']} (gcc {r['cflags']})")  # fmt: skip
+    print(
+        f"floor probe: {r['n_points']} points x {r['n_cameras']} cameras x {r['n_evals']} evaluations, "
+        f"median of {r['repeats']} (gcc {r['cflags']})"
+    )
     print("| threads | median s | projections/s (median) | projections/s (best) | 7200-eval frame ms | checksum |")
     print("|---:|---:|---:|---:|---:|---|")
     for row in r["rows"]:
-        print(f"| {row['threads']} | {row['median_s']:.4f} | {row['proj_per_s'] / 1e6:.1f} M | "
-              f"{row['proj_per_s_best'] / 1e6:.1f} M | {row['frame_ms_7200']:.1f} | "
-              f"{row['checksum'][0]:.6g}, {row['checksum'][1]:.6g} |")  # fmt: skip
+        print(
+            f"| {row['threads']} | {row['median_s']:.4f} | {row['proj_per_s'] / 1e6:.1f} M | "
+            f"{row['proj_per_s_best'] / 1e6:.1f} M | {row['frame_ms_7200']:.1f} | "
+            f"{row['checksum'][0]:.6g}, {row['checksum'][1]:.6g} |"
+        )
     return 0
 
 

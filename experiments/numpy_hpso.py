@@ -3,7 +3,8 @@
 The same maths as :func:`apsojax.fitness.terms` with the default ``FitnessConfig()`` (symmetric silhouette,
 2d sampler), vectorised over a swarm of poses ``(N, 31)``: forward kinematics (`apsojax.body.fk`), cone axis
 ends to the cameras, the projected regions and outlines (`_points`), pinhole nearest-pixel lookups in the
-distortion-free maps (`_sample`, `_lookup`) and the coverage term (`_covered`). And the same HPSO frame as `apsojax.track.track_frame` with ``method="hpso"``:
+distortion-free maps (`_sample`, `_lookup`) and the coverage term (`_covered`). And the same HPSO frame as
+`apsojax.track.track_frame` with ``method="hpso"``:
 12 steps of Table 2 (``hpso_hierarchy("placed")``), each an inertia-weight PSO (`apsojax.pso`: swarm around
 the step's start with particle 0 on it, damping-wall bounds at the joint limits narrowed to ``bound_factor``
 boxes around the start, w_k = A exp(−k Δα), 60 moves of 10 particles),
@@ -107,9 +108,22 @@ class NpPSO(NamedTuple):
 def model_to_numpy(model) -> NpModel:
     b = model.body
     a = lambda x, t=F32: np.asarray(x, t)  # noqa: E731
-    return NpModel(a(b.offsets), a(b.rest), a(b.base), a(b.seg_node, np.int64), a(b.seg_start), a(b.seg_end),
-                   a(b.seg_radii), a(b.limits), a(model.seg_area), a(model.seg_length), a(model.grid_u),
-                   a(model.grid_v), a(model.edge_u), _node_dofs())  # fmt: skip
+    return NpModel(
+        a(b.offsets),
+        a(b.rest),
+        a(b.base),
+        a(b.seg_node, np.int64),
+        a(b.seg_start),
+        a(b.seg_end),
+        a(b.seg_radii),
+        a(b.limits),
+        a(model.seg_area),
+        a(model.seg_length),
+        a(model.grid_u),
+        a(model.grid_v),
+        a(model.edge_u),
+        _node_dofs(),
+    )
 
 
 def cams_to_numpy(cams) -> NpCams:
@@ -119,21 +133,36 @@ def cams_to_numpy(cams) -> NpCams:
 
 
 def obs_to_numpy(obs) -> NpObs:
-    return NpObs(np.asarray(obs.silhouette, np.uint8), np.asarray(obs.edges, np.uint8),
-                 np.asarray(obs.coverage_xy, F32), np.asarray(obs.coverage_valid, bool))  # fmt: skip
+    return NpObs(
+        np.asarray(obs.silhouette, np.uint8),
+        np.asarray(obs.edges, np.uint8),
+        np.asarray(obs.coverage_xy, F32),
+        np.asarray(obs.coverage_valid, bool),
+    )
 
 
 def hierarchy_to_numpy(h) -> NpHierarchy:
-    return NpHierarchy(np.asarray(h.dof_index, np.int64), np.asarray(h.dof_valid, bool),
-                       np.asarray(h.half_range, F32), np.asarray(h.seg_weights, F32))  # fmt: skip
+    return NpHierarchy(
+        np.asarray(h.dof_index, np.int64),
+        np.asarray(h.dof_valid, bool),
+        np.asarray(h.half_range, F32),
+        np.asarray(h.seg_weights, F32),
+    )
 
 
 def params_to_numpy(params) -> NpPSO:
     p = params.pso
     vmax = np.asarray(p.vmax_fraction)
-    return NpPSO(float(p.c1), float(p.c2), float(params.hpso_inertia), float(p.delta_alpha), float(p.inertia_stop),
-                 float(vmax) if vmax.ndim == 0 else vmax.astype(F32), float(params.range_scale),
-                 float(params.bound_factor))  # fmt: skip
+    return NpPSO(
+        float(p.c1),
+        float(p.c2),
+        float(params.hpso_inertia),
+        float(p.delta_alpha),
+        float(p.inertia_stop),
+        float(vmax) if vmax.ndim == 0 else vmax.astype(F32),
+        float(params.range_scale),
+        float(params.bound_factor),
+    )
 
 
 class Problem(NamedTuple):
@@ -154,17 +183,26 @@ def load_problem(frame: int = 1, seq=None) -> Problem:
     """The HPSO tracker of the bundled walk (``calibrate=False``), frame ``frame``'s observations, its
     ground-truth pose and the previous frame's, and their NumPy versions."""
     import apsojax
+    from apsojax import Tracker, TrackerConfig
     from apsojax.hierarchy import hpso_hierarchy
     from apsojax.sequence import load_sequence
-    from apsojax import Tracker, TrackerConfig
 
     seq = load_sequence(apsojax.EXAMPLE) if seq is None else seq
     tr = Tracker.for_sequence(seq, TrackerConfig(method="hpso"), calibrate=False)
     obs = tr.observations(seq, frame)
     gt = np.asarray(tr.pose_from_ground_truth(seq, frame), F32)
     start = np.asarray(tr.pose_from_ground_truth(seq, frame - 1), F32) if frame > 0 else gt
-    return Problem(tr, obs, gt, start, model_to_numpy(tr.model), cams_to_numpy(tr.cameras), obs_to_numpy(obs),
-                   hierarchy_to_numpy(hpso_hierarchy("placed")), params_to_numpy(tr.params))  # fmt: skip
+    return Problem(
+        tr,
+        obs,
+        gt,
+        start,
+        model_to_numpy(tr.model),
+        cams_to_numpy(tr.cameras),
+        obs_to_numpy(obs),
+        hierarchy_to_numpy(hpso_hierarchy("placed")),
+        params_to_numpy(tr.params),
+    )
 
 
 # ------------------------------------------------------------------------------------------------ the fitness
@@ -281,8 +319,9 @@ def _covered(v: _Views, c: NpCams, o: NpObs, active) -> np.ndarray:
     return np.max(inside, axis=2)
 
 
-def numpy_fitness(model_np: NpModel, cams_np: NpCams, obs_np: NpObs, poses, seg_weights=None,
-                  covered_fixed=None) -> np.ndarray:  # fmt: skip
+def numpy_fitness(
+    model_np: NpModel, cams_np: NpCams, obs_np: NpObs, poses, seg_weights=None, covered_fixed=None
+) -> np.ndarray:
     """``edge + silhouette`` (symmetric, 2d sampler) of every pose ``(N, 31)`` -> ``(N,)`` float32.
 
     ``seg_weights`` (S,) restricts the scored segments (None: all); ``covered_fixed`` (C, K) marks image
@@ -388,8 +427,16 @@ def numpy_pso(fn, x, v, lower, upper, p: NpPSO, rng: np.random.Generator):
     return gbest_x, gbest_f, evals
 
 
-def numpy_hpso_frame(model_np: NpModel, cams_np: NpCams, obs_np: NpObs, hier_np: NpHierarchy, pso_np: NpPSO,
-                     pose_start, rng: np.random.Generator, n_particles: int = 10) -> tuple[np.ndarray, int]:  # fmt: skip
+def numpy_hpso_frame(
+    model_np: NpModel,
+    cams_np: NpCams,
+    obs_np: NpObs,
+    hier_np: NpHierarchy,
+    pso_np: NpPSO,
+    pose_start,
+    rng: np.random.Generator,
+    n_particles: int = 10,
+) -> tuple[np.ndarray, int]:
     """One HPSO frame from ``pose_start`` (the previous frame's estimate): 12 steps, each a PSO over its DOFs
     with the others fixed, scored on the step's segments with ``covered_fixed`` from the unscored ones at
     the step's start. Returns the pose (31,) and the evaluations made (7321 with the defaults: 12 × 10 × 61,
@@ -446,8 +493,16 @@ def check_against_jax(problem: Problem | None = None, n_poses: int = 20, atol: f
     cov_n = numpy_coverage(p.model_np, p.cams_np, p.obs_np, p.pose_gt, w <= 0)
     out["coverage"] = float(np.max(np.abs(cov_j - cov_n)))
     for name, sw, cf in (("whole body", None, None), (f"step {k + 1} weights", w, cov_j)):
-        fj = np.asarray(swarm_fitness(tr.model, tr.cameras, p.obs, jnp.asarray(poses),
-                                      None if sw is None else jnp.asarray(sw), covered_fixed=cf))  # fmt: skip
+        fj = np.asarray(
+            swarm_fitness(
+                tr.model,
+                tr.cameras,
+                p.obs,
+                jnp.asarray(poses),
+                None if sw is None else jnp.asarray(sw),
+                covered_fixed=cf,
+            )
+        )
         fn = numpy_fitness(p.model_np, p.cams_np, p.obs_np, poses, sw, cf)
         out[name] = float(np.max(np.abs(fj - fn)))
     bad = {k: v for k, v in out.items() if not v <= atol}
@@ -461,14 +516,15 @@ def main() -> None:
     p = load_problem()
     print(f"setup {time.perf_counter() - t0:.1f} s")
     print("numpy vs jax, max |diff|:", check_against_jax(p))
-    f = numpy_fitness(p.model_np, p.cams_np, p.obs_np, np.repeat(p.pose_gt[None], 10, 0))
+    numpy_fitness(p.model_np, p.cams_np, p.obs_np, np.repeat(p.pose_gt[None], 10, 0))  # warm-up
     t0 = time.perf_counter()
     for _ in range(20):
-        f = numpy_fitness(p.model_np, p.cams_np, p.obs_np, np.repeat(p.pose_gt[None], 10, 0))
+        numpy_fitness(p.model_np, p.cams_np, p.obs_np, np.repeat(p.pose_gt[None], 10, 0))
     print(f"numpy fitness, swarm of 10: {(time.perf_counter() - t0) / 20 * 1e3:.2f} ms per call")
     t0 = time.perf_counter()
-    pose, ev = numpy_hpso_frame(p.model_np, p.cams_np, p.obs_np, p.hier_np, p.pso_np, p.pose_start,
-                                np.random.default_rng(0))  # fmt: skip
+    pose, ev = numpy_hpso_frame(
+        p.model_np, p.cams_np, p.obs_np, p.hier_np, p.pso_np, p.pose_start, np.random.default_rng(0)
+    )
     dt = time.perf_counter() - t0
     fit = numpy_fitness(p.model_np, p.cams_np, p.obs_np, np.stack([p.pose_start, pose, p.pose_gt]))
     print(f"numpy HPSO frame: {dt:.2f} s, {ev} evaluations; whole-body fitness start/result/gt = {fit}")

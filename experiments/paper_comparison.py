@@ -60,8 +60,16 @@ def make_sequence(name: str, work: Path, frames: int, seed: int, progress: bool)
     folder = work / "sequences" / f"{name}_{clip}_s{start}_f{frames}_seed{seed}_{CLUTTER}"
     if (folder / "sequence.yaml").is_file():
         return load_sequence(folder)
-    return sequence_from_bvh(CMU / f"{clip}.bvh", folder, start=start, max_frames=frames, seed=seed,
-                             name=f"{name}_{clip}", clutter=CLUTTER, progress=progress)  # fmt: skip
+    return sequence_from_bvh(
+        CMU / f"{clip}.bvh",
+        folder,
+        start=start,
+        max_frames=frames,
+        seed=seed,
+        name=f"{name}_{clip}",
+        clutter=CLUTTER,
+        progress=progress,
+    )
 
 
 def run_method(seq, method: str, base: TrackerConfig, thresholds, trials: int, seed: int, progress: bool):
@@ -131,9 +139,13 @@ def main(argv=None):
     ap.add_argument("--trials", type=int, default=5)
     ap.add_argument("--sequences", nargs="+", default=list(SEQUENCES), choices=list(SEQUENCES))
     ap.add_argument("--methods", nargs="+", default=["hpso", "apso"], choices=["hpso", "apso", "pso"])
-    ap.add_argument("--thresholds", choices=["walk", "bundled", "own"], default="walk",
-                    help="APSO's τ0/τ1: from the walk's ground truth (the paper's way), the bundled example's, "
-                         "or each sequence's own")  # fmt: skip
+    ap.add_argument(
+        "--thresholds",
+        choices=["walk", "bundled", "own"],
+        default="walk",
+        help="APSO's τ0/τ1: from the walk's ground truth (the paper's way), the bundled example's, "
+        "or each sequence's own",
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--quick", action="store_true", help="4 frames, 1 trial, a tiny swarm: checks the pipeline")
     ap.add_argument("--json", type=Path, default=None, help="also write every summary here")
@@ -169,8 +181,9 @@ def main(argv=None):
         if args.thresholds == "walk":
             thresholds = walk_thresholds
         elif args.thresholds == "own" and "apso" in args.methods:
-            thresholds = derive_thresholds(Tracker.for_sequence(seq, dataclasses.replace(base, method="apso")), seq,
-                                           progress=progress)  # fmt: skip
+            thresholds = derive_thresholds(
+                Tracker.for_sequence(seq, dataclasses.replace(base, method="apso")), seq, progress=progress
+            )
         results = {}
         for method in args.methods:
             res, wall = run_method(seq, method, base, thresholds, args.trials, args.seed, progress)
@@ -182,8 +195,11 @@ def main(argv=None):
         truth = np.asarray(seq.ground_truth)[results[args.methods[0]].frames]
         errors = {m: r.errors(truth) for m, r in results.items()}
         frames = results[args.methods[0]].frames
-        figures[name] = [viz.plot_error(errors, frames, figs / f"{name}_error.png",
-                                        title=f"{name} ({seq.name}): mean joint error per frame")]  # fmt: skip
+        figures[name] = [
+            viz.plot_error(
+                errors, frames, figs / f"{name}_error.png", title=f"{name} ({seq.name}): mean joint error per frame"
+            )
+        ]
         if "apso" in results:
             figures[name].append(viz.plot_inertia(results["apso"].start_level, frames, figs / f"{name}_inertia.png"))
 
@@ -191,22 +207,28 @@ def main(argv=None):
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(report(args, seqs, summaries, figures, out, total, walk_thresholds), encoding="utf-8")
     if args.json:
-        rows = [{"sequence": n, "method": m, "wall_seconds": walls[n, m], "summary": s}
-                for n, per in summaries.items() for m, s in per.items()]  # fmt: skip
+        rows = [
+            {"sequence": n, "method": m, "wall_seconds": walls[n, m], "summary": s}
+            for n, per in summaries.items()
+            for m, s in per.items()
+        ]
         write_json(args.json, rows)
     print(f"wrote {out}", file=sys.stderr)
 
 
 def report(args, seqs, summaries, figures, out: Path, total: float, walk_thresholds) -> str:
     first = next(iter(seqs.values()))
-    cfg = ("tiny (--quick: 4 particles, 100 + 100 fitness samples)" if args.quick else
-           "the paper's (10 particles, A = 2, w0/w1/w2 = 0.5/1.2/2.0, stop at w = 0.1)")  # fmt: skip
+    cfg = (
+        "tiny (--quick: 4 particles, 100 + 100 fitness samples)"
+        if args.quick
+        else "the paper's (10 particles, A = 2, w0/w1/w2 = 0.5/1.2/2.0, stop at w = 0.1)"
+    )
     thr = {
         "walk": "derived from the ground-truth poses of the walk, used for every sequence, as the paper did with "
-                "the Lee walk",
+        "the Lee walk",
         "bundled": "the bundled ones (derived on apsojax's example walk)",
         "own": "derived from each sequence's own ground truth",
-    }[args.thresholds]  # fmt: skip
+    }[args.thresholds]
     lines = [
         "# HPSO vs APSO on sequences rendered from CMU mocap (Ivekovic et al. 2010, §7.1)",
         "",
@@ -227,8 +249,14 @@ def report(args, seqs, summaries, figures, out: Path, total: float, walk_thresho
         "± is the std across frames (over every frame of every trial, as the paper's Table 3); the per-sequence "
         "tables below give the std across trials (of the per-trial means).",
         "",
-        table([({"sequence": n, "frames": s["frames"], "method": m.upper()}, s)
-               for n, per in summaries.items() for m, s in per.items()], spread="frames"),  # fmt: skip
+        table(
+            [
+                ({"sequence": n, "frames": s["frames"], "method": m.upper()}, s)
+                for n, per in summaries.items()
+                for m, s in per.items()
+            ],
+            spread="frames",
+        ),
     ]
     lines += ["", "Per sequence, ± across trials:", ""]
     for name, per in summaries.items():
@@ -253,8 +281,11 @@ def report(args, seqs, summaries, figures, out: Path, total: float, walk_thresho
         for n, a, b in zip(t.steps or [str(i + 1) for i in range(len(t.tau0))], t.tau0, t.tau1):
             lines.append(f"| {n} | {a:.3f} | {b:.3f} |")
         lines.append("")
-    lines += ["Motion data: CMU Graphics Lab Motion Capture Database. The data used in this project was obtained "
-              "from mocap.cs.cmu.edu. The database was created with funding from NSF EIA-0196217.", ""]  # fmt: skip
+    lines += [
+        "Motion data: CMU Graphics Lab Motion Capture Database. The data used in this project was obtained "
+        "from mocap.cs.cmu.edu. The database was created with funding from NSF EIA-0196217.",
+        "",
+    ]
     return "\n".join(lines)
 
 

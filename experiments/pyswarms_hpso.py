@@ -2,7 +2,8 @@
 
 Per step: a `GlobalBestPSO` over the step's DOFs with 10 particles, c1 = c2 = 2, bounds = apsojax's search
 bounds (the joint limits narrowed to `bound_factor` boxes around the start, `numpy_hpso.step_setup`),
-initial swarm as in `apsojax.pso.init_swarm` (particle 0 on the start, the rest uniform in the box, velocities uniform in ± half-range), 61 evaluations (see the
+initial swarm as in `apsojax.pso.init_swarm` (particle 0 on the start, the rest uniform in the box, velocities
+uniform in ± half-range), 61 evaluations (see the
 NOTE on iterations), scored on the step's segments with ``covered_fixed`` of the unscored ones at the step's
 start. The fitness is the NumPy one (`numpy_hpso.numpy_fitness`, ``fitness="numpy"``) or the jitted JAX
 `apsojax.fitness.evaluate` (``fitness="jax"``): with JAX, what remains is pyswarms' own driver overhead.
@@ -38,11 +39,35 @@ import time
 import numpy as np
 
 try:  # imported as experiments.pyswarms_hpso, or run / imported from experiments/
-    from .numpy_hpso import (F32, NpCams, NpHierarchy, NpModel, NpObs, NpPSO, init_swarm, load_problem,
-                             n_iterations, numpy_coverage, numpy_fitness, step_setup)  # fmt: skip
+    from .numpy_hpso import (
+        F32,
+        NpCams,
+        NpHierarchy,
+        NpModel,
+        NpObs,
+        NpPSO,
+        init_swarm,
+        load_problem,
+        n_iterations,
+        numpy_coverage,
+        numpy_fitness,
+        step_setup,
+    )
 except ImportError:
-    from numpy_hpso import (F32, NpCams, NpHierarchy, NpModel, NpObs, NpPSO, init_swarm, load_problem,
-                            n_iterations, numpy_coverage, numpy_fitness, step_setup)  # fmt: skip
+    from numpy_hpso import (
+        F32,
+        NpCams,
+        NpHierarchy,
+        NpModel,
+        NpObs,
+        NpPSO,
+        init_swarm,
+        load_problem,
+        n_iterations,
+        numpy_coverage,
+        numpy_fitness,
+        step_setup,
+    )
 
 INERTIA = ("exp_decay", "paper", "mean")
 
@@ -59,9 +84,15 @@ def _optimizer(n_particles: int, x0, v0, lower, upper, p: NpPSO, inertia: str):
     A = p.inertia_start
     w = {"exp_decay": 0.6 + A / math.e, "paper": A, "mean": mean_inertia(p)}[inertia]
     oh = {"w": "exp_decay"} if inertia == "exp_decay" else None
-    opt = ps.single.GlobalBestPSO(n_particles, x0.shape[1], options={"c1": p.c1, "c2": p.c2, "w": w},
-                                  bounds=(lower, upper), oh_strategy=oh, bh_strategy="reflective",
-                                  init_pos=x0)  # fmt: skip
+    opt = ps.single.GlobalBestPSO(
+        n_particles,
+        x0.shape[1],
+        options={"c1": p.c1, "c2": p.c2, "w": w},
+        bounds=(lower, upper),
+        oh_strategy=oh,
+        bh_strategy="reflective",
+        init_pos=x0,
+    )
     opt.swarm.velocity = v0.astype(np.float64)  # pyswarms would draw U[0, 1) in every unit: use apsojax's
     if inertia == "paper":  # w_k = A exp(-k Δα) at move k (pyswarms calls the handler with iternow = k)
         opt.oh.strategies["paper"] = lambda start, opt_name, iternow, **_: A * math.exp(-iternow * p.delta_alpha)
@@ -69,9 +100,20 @@ def _optimizer(n_particles: int, x0, v0, lower, upper, p: NpPSO, inertia: str):
     return opt
 
 
-def pyswarms_hpso_frame(model_np: NpModel, cams_np: NpCams, obs_np: NpObs, hier_np: NpHierarchy, pso_np: NpPSO,
-                        pose_start, rng: np.random.Generator, n_particles: int = 10, *, fitness: str = "numpy",
-                        jax_inputs=None, inertia: str = "exp_decay") -> tuple[np.ndarray, int]:  # fmt: skip
+def pyswarms_hpso_frame(
+    model_np: NpModel,
+    cams_np: NpCams,
+    obs_np: NpObs,
+    hier_np: NpHierarchy,
+    pso_np: NpPSO,
+    pose_start,
+    rng: np.random.Generator,
+    n_particles: int = 10,
+    *,
+    fitness: str = "numpy",
+    jax_inputs=None,
+    inertia: str = "exp_decay",
+) -> tuple[np.ndarray, int]:
     """One HPSO frame with pyswarms' `GlobalBestPSO` for each of the 12 steps; returns (pose, evaluations).
 
     ``fitness="jax"`` needs ``jax_inputs=(model, cams, obs)`` (e.g. ``(tr.model, tr.cameras, obs)``) and scores
@@ -118,8 +160,9 @@ def pyswarms_hpso_frame(model_np: NpModel, cams_np: NpCams, obs_np: NpObs, hier_
                 return numpy_fitness(model_np, cams_np, obs_np, poses, w_seg, cov)
 
         np.random.seed(int(rng.integers(2**32)))
-        opt = _optimizer(n_particles, x0.astype(np.float64), v0, lo.astype(np.float64), hi.astype(np.float64),
-                         pso_np, inertia)  # fmt: skip
+        opt = _optimizer(
+            n_particles, x0.astype(np.float64), v0, lo.astype(np.float64), hi.astype(np.float64), pso_np, inertia
+        )
         iters = n_moves + 1
         _, best = opt.optimize(fn, iters=iters, verbose=False)
         pose[dofs] = best
@@ -139,15 +182,36 @@ def main(argv=None) -> None:
     p = load_problem()
     jin = (p.tracker.model, p.tracker.cameras, p.obs)
     if a.fitness == "jax":  # compile evaluate / coverage outside the timing
-        pyswarms_hpso_frame(p.model_np, p.cams_np, p.obs_np, p.hier_np._replace(dof_index=p.hier_np.dof_index[:1]),
-                            p.pso_np, p.pose_start, np.random.default_rng(1), fitness="jax", jax_inputs=jin)  # fmt: skip
+        pyswarms_hpso_frame(
+            p.model_np,
+            p.cams_np,
+            p.obs_np,
+            p.hier_np._replace(dof_index=p.hier_np.dof_index[:1]),
+            p.pso_np,
+            p.pose_start,
+            np.random.default_rng(1),
+            fitness="jax",
+            jax_inputs=jin,
+        )
     t0 = time.perf_counter()
-    pose, ev = pyswarms_hpso_frame(p.model_np, p.cams_np, p.obs_np, p.hier_np, p.pso_np, p.pose_start,
-                                   np.random.default_rng(0), fitness=a.fitness, jax_inputs=jin, inertia=a.inertia)  # fmt: skip
+    pose, ev = pyswarms_hpso_frame(
+        p.model_np,
+        p.cams_np,
+        p.obs_np,
+        p.hier_np,
+        p.pso_np,
+        p.pose_start,
+        np.random.default_rng(0),
+        fitness=a.fitness,
+        jax_inputs=jin,
+        inertia=a.inertia,
+    )
     dt = time.perf_counter() - t0
     fit = numpy_fitness(p.model_np, p.cams_np, p.obs_np, np.stack([p.pose_start, pose, p.pose_gt]))
-    print(f"pyswarms HPSO frame ({a.fitness} fitness, inertia {a.inertia}): {dt:.2f} s, {ev} evaluations; "
-          f"whole-body fitness start/result/gt = {fit}")  # fmt: skip
+    print(
+        f"pyswarms HPSO frame ({a.fitness} fitness, inertia {a.inertia}): {dt:.2f} s, {ev} evaluations; "
+        f"whole-body fitness start/result/gt = {fit}"
+    )
 
 
 if __name__ == "__main__":

@@ -41,8 +41,11 @@ def main():
     ap.add_argument("--configs", nargs="+", default=["default", "paper"], choices=sorted(CONFIGS))
     ap.add_argument("--methods", nargs="+", default=["hpso", "apso"])
     ap.add_argument("--json", default=None, help="also write the rows here")
-    ap.add_argument("--sequential", action="store_true",
-                    help="run the trials one after another (single-trial program) instead of one vmapped batch")
+    ap.add_argument(
+        "--sequential",
+        action="store_true",
+        help="run the trials one after another (single-trial program) instead of one vmapped batch",
+    )
     args = ap.parse_args()
     seq = load_sequence(args.sequence)
     truth = np.asarray(seq.ground_truth)
@@ -58,13 +61,21 @@ def main():
             wall = time.perf_counter() - t0
             s = summarise(res, truth[res.frames])
             err = res.errors(truth[res.frames])  # (trials, frames)
-            row = dict(config=cname, method=method, sequential=args.sequential, wall_seconds=wall, summary=s,
-                       per_frame_error_mm=err.mean(0))  # fmt: skip
+            row = dict(
+                config=cname,
+                method=method,
+                sequential=args.sequential,
+                wall_seconds=wall,
+                summary=s,
+                per_frame_error_mm=err.mean(0),
+            )
             rows.append(row)
             print(json.dumps({k: row[k] for k in ("config", "method")} | {"error_mm": s["error_mm"]}), flush=True)
     how = "run one after another" if args.sequential else "batched in one call per frame"
-    print(f"\nMachine: {machine()}; commit {git_commit()}; sequence {seq.name}, {len(res.frames)} tracked frames, "
-          f"{args.trials} trials {how} (seconds per frame are for all trials together, compilation excluded).\n")
+    print(
+        f"\nMachine: {machine()}; commit {git_commit()}; sequence {seq.name}, {len(res.frames)} tracked frames, "
+        f"{args.trials} trials {how} (seconds per frame are for all trials together, compilation excluded).\n"
+    )
     print(table([({"config": r["config"], "method": r["method"].upper()}, r["summary"]) for r in rows], "trials"))
     if args.json:
         write_json(args.json, rows)

@@ -4,7 +4,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import jax
 import pytest
+
+# As optimistix's test conftest: strict dtype promotion, so no test passes on a silent int -> float or
+# float32 -> float64 promotion (warnings are errors too: pyproject's filterwarnings).
+jax.config.update("jax_numpy_dtype_promotion", "strict")
 
 DATA = Path(__file__).resolve().parents[1] / "apsojax" / "data"
 EXAMPLE = DATA / "example_walk"

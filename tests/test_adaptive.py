@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from apsojax import adaptive
-from apsojax.adaptive import Thresholds, ThresholdError, default_thresholds, next_level, should_repeat
+from apsojax.adaptive import ThresholdError, Thresholds, default_thresholds, next_level, should_repeat
 from apsojax.hierarchy import hpso_hierarchy
 
 TAU0, TAU1 = 1.2, 1.5
@@ -67,14 +67,19 @@ def _toy_search(fitness_by_level, results=(0, 0, 0)):
 
     def search(level, centre, key):
         noise = jax.random.uniform(key, centre.shape) * 1e-3  # keys differ per repeat
-        return adaptive.Search(centre + level + 1.0 + noise, table[level], 10 * (level + 1), codes[level])
+        return adaptive.Search(
+            centre + level.astype(centre.dtype) + 1.0 + noise, table[level], 10 * (level + 1), codes[level]
+        )
 
     return search
 
 
 def _repeat(fitness_by_level, level0=0, results=(0, 0, 0)):
-    run = jax.jit(lambda lv: adaptive.search_with_repeats(_toy_search(fitness_by_level, results), jnp.zeros(2), lv,
-                                                          jnp.float32(TAU1), jax.random.key(0)))  # fmt: skip
+    run = jax.jit(
+        lambda lv: adaptive.search_with_repeats(
+            _toy_search(fitness_by_level, results), jnp.zeros(2), lv, jnp.float32(TAU1), jax.random.key(0)
+        )
+    )
     best, repeats = run(jnp.int32(level0))
     return best, int(repeats)
 
@@ -106,7 +111,7 @@ def test_repeat_loop_keeps_the_worst_result_code_and_vmaps():
     fits = jnp.asarray([[0.0, 0.0, 0.0], [1.0, 0.2, 0.0], [2.0, 2.0, 2.0]], jnp.float32)  # trials × levels
 
     def one(f):
-        search = lambda lv, c, k: adaptive.Search(c + lv, f[lv], jnp.int32(1), jnp.int32(0))  # noqa: E731
+        search = lambda lv, c, k: adaptive.Search(c + lv.astype(c.dtype), f[lv], jnp.int32(1), jnp.int32(0))  # noqa: E731
         return adaptive.search_with_repeats(search, jnp.zeros(1), jnp.int32(0), jnp.float32(TAU1), jax.random.key(1))
 
     best, reps = jax.jit(jax.vmap(one))(fits)

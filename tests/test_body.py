@@ -348,9 +348,9 @@ def test_bodies_of_different_dims_share_treedef_and_compiled_program():
 def test_level_batched_fk_equals_the_node_by_node_chain():
     import jax
     import jax.numpy as jnp
+    from helpers import fk_chained
 
     from apsojax.body import Body, fk
-    from helpers import fk_chained
 
     body = Body.create()
     u = jax.random.uniform(jax.random.key(1), (64, 31))

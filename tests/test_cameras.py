@@ -54,10 +54,12 @@ def random_cameras(rng: np.random.Generator, n: int, size: tuple[int, int], radi
 def opencv_uv(cams: Cameras, X: np.ndarray) -> np.ndarray:
     """cv2.projectPoints in float64 with the cameras' own (float32) numbers: (C, P, 2)."""
     f64 = lambda a: np.asarray(a, dtype=np.float64)  # noqa: E731
-    return np.stack([
-        cv2.projectPoints(f64(X), f64(cams.R[c]), f64(cams.t[c]), f64(cams.K[c]), f64(cams.dist[c]))[0][:, 0]
-        for c in range(cams.n)
-    ])
+    return np.stack(
+        [
+            cv2.projectPoints(f64(X), f64(cams.R[c]), f64(cams.t[c]), f64(cams.K[c]), f64(cams.dist[c]))[0][:, 0]
+            for c in range(cams.n)
+        ]
+    )
 
 
 def points_in_view(rng: np.random.Generator, cams: Cameras, per_cam: int, depth: tuple[float, float]) -> np.ndarray:
@@ -83,8 +85,14 @@ def seen_by_opencv(cams: Cameras, X: np.ndarray) -> tuple[np.ndarray, np.ndarray
     Xc = np.einsum("cij,pj->cpi", R, X.astype(np.float64)) + t[:, None]
     z = Xc[..., 2]
     r2 = np.sum((Xc[..., :2] / np.where(z > 1.0, z, 1.0)[..., None]) ** 2, axis=-1)
-    corner2 = np.max([((u - K[:, 0, 2]) / K[:, 0, 0]) ** 2 + ((v - K[:, 1, 2]) / K[:, 1, 1]) ** 2
-                      for u in (0, cams.width) for v in (0, cams.height)], axis=0)
+    corner2 = np.max(
+        [
+            ((u - K[:, 0, 2]) / K[:, 0, 0]) ** 2 + ((v - K[:, 1, 2]) / K[:, 1, 1]) ** 2
+            for u in (0, cams.width)
+            for v in (0, cams.height)
+        ],
+        axis=0,
+    )
     s = np.linspace(0.0, 1.0, 65)[None, :, None] * r2[:, None, :]  # (C, 65, P) up to each point's radius
     k1, k2, k3 = (dist[:, i, None, None] for i in (0, 1, 4))
     monotone = np.all(1 + 3 * k1 * s + 5 * k2 * s**2 + 7 * k3 * s**3 > 0, axis=1)
@@ -177,12 +185,14 @@ def test_invalid_points_are_finite_and_flagged(example_cams: Cameras) -> None:
     cams = example_cams
     R, t = np.asarray(cams.R[0], np.float64), np.asarray(cams.t[0], np.float64)
     in_cam0 = lambda Xc: ((np.asarray(Xc, np.float64) - t) @ R).astype(np.float32)  # noqa: E731
-    X = np.concatenate([
-        np.asarray(cams.centers),  # exactly at each camera centre
-        in_cam0([[0.0, 0.0, -1000.0], [10.0, 5.0, 0.0], [1.0, 1.0, 0.5]]),  # behind, in the lens plane, too close
-        in_cam0([[5000.0, 0.0, 100.0], [-3e5, 2e5, 1000.0]]),  # far outside the field of view
-        np.float32([[3e38, -3e38, 3e38], [1e30, 1e30, -1e30]]),  # huge but finite; the second is in cam2's view
-    ])
+    X = np.concatenate(
+        [
+            np.asarray(cams.centers),  # exactly at each camera centre
+            in_cam0([[0.0, 0.0, -1000.0], [10.0, 5.0, 0.0], [1.0, 1.0, 0.5]]),  # behind, in the lens plane, too close
+            in_cam0([[5000.0, 0.0, 100.0], [-3e5, 2e5, 1000.0]]),  # far outside the field of view
+            np.float32([[3e38, -3e38, 3e38], [1e30, 1e30, -1e30]]),  # huge but finite; the second is in cam2's view
+        ]
+    )
     uv, valid = project_jit(cams, X)
     assert np.isfinite(np.asarray(uv)).all()
     assert not np.asarray(valid[0, 4:9]).any()
@@ -364,7 +374,10 @@ def test_bad_files(tmp_path: Path) -> None:
     path.write_text(yaml.safe_dump({"cam0": GOOD}))
     with pytest.raises(CalibrationError, match=r"calibration\.yaml.*'cam7'.*not found"):
         load_calibration(path, names=["cam0", "cam7"])
-    broken = {"broken.xml": '<?xml version="1.0"?>\n<opencv_storage>\n<cam0><K>1 2', "broken.yml": "%YAML:1.0\nc: [1, 2\n"}
+    broken = {
+        "broken.xml": '<?xml version="1.0"?>\n<opencv_storage>\n<cam0><K>1 2',
+        "broken.yml": "%YAML:1.0\nc: [1, 2\n",
+    }
     for name, text in broken.items():
         (tmp_path / name).write_text(text)
         with pytest.raises(CalibrationError, match=rf"{name}.*parse"):

@@ -13,7 +13,6 @@ import shutil
 import numpy as np
 import pytest
 import yaml
-
 from helpers import count_compiles, frame_compiles
 
 from apsojax import FrameRecord, Tracker, TrackResult
@@ -56,8 +55,21 @@ def no_truth(tmp_path_factory, example_path):
 
 
 def _track_args(example_path, files, out, *extra):
-    return ["track", str(example_path), "--out", str(out), "--config", str(files / "tiny.yaml"), "--frames", "0:3",
-            "--trials", "2", "--init-pose", str(files / "pose.yaml"), *extra]  # fmt: skip
+    return [
+        "track",
+        str(example_path),
+        "--out",
+        str(out),
+        "--config",
+        str(files / "tiny.yaml"),
+        "--frames",
+        "0:3",
+        "--trials",
+        "2",
+        "--init-pose",
+        str(files / "pose.yaml"),
+        *extra,
+    ]
 
 
 @pytest.fixture(scope="module")
@@ -218,8 +230,22 @@ def test_debug_shows_the_traceback(tmp_path):
 
 def test_compare_prints_both_methods_and_a_ci(run_dir, example_path, files, capsys):
     out = files / "compare"
-    argv = ["compare", str(example_path), "--trials", "2", "--config", str(files / "tiny.yaml"), "--frames", "0:3",
-            "--init-pose", str(files / "pose.yaml"), "--bootstrap", "200", "--out", str(out)]  # fmt: skip
+    argv = [
+        "compare",
+        str(example_path),
+        "--trials",
+        "2",
+        "--config",
+        str(files / "tiny.yaml"),
+        "--frames",
+        "0:3",
+        "--init-pose",
+        str(files / "pose.yaml"),
+        "--bootstrap",
+        "200",
+        "--out",
+        str(out),
+    ]
     with count_compiles() as counts:
         assert main(argv) == 0
     # all trials of a method in one compiled program, for every frame; APSO's is the `track` run's, so only

@@ -124,12 +124,23 @@ def test_dump_load_round_trip(tmp_path):
     BodyDims().to_yaml(body)
     th = tmp_path / "th.yaml"
     default_thresholds("paper", "whole").to_yaml(th)
-    cfg = load_config(None, {
-        "tracker": {"method": "hpso", "n_particles": 4, "scoring": "whole", "predict": "velocity"},
-        "fitness.silhouette": "paper", "fitness.sampler": "3d", "fitness.surface_points": 100,
-        "pso.vmax_fraction": 0.25, "pso.delta_alpha": 0.03, "apso.w1": 1.0, "apso.thresholds": str(th),
-        "hpso.range_scale": 1.5, "observe.correct_exposure": False, "observe.shadow_lo": 0.4, "body": str(body),
-    })  # fmt: skip
+    cfg = load_config(
+        None,
+        {
+            "tracker": {"method": "hpso", "n_particles": 4, "scoring": "whole", "predict": "velocity"},
+            "fitness.silhouette": "paper",
+            "fitness.sampler": "3d",
+            "fitness.surface_points": 100,
+            "pso.vmax_fraction": 0.25,
+            "pso.delta_alpha": 0.03,
+            "apso.w1": 1.0,
+            "apso.thresholds": str(th),
+            "hpso.range_scale": 1.5,
+            "observe.correct_exposure": False,
+            "observe.shadow_lo": 0.4,
+            "body": str(body),
+        },
+    )
     assert cfg != load_config()
     path = _write(tmp_path, dump_config(cfg), "dumped.yaml")
     again = load_config(path)
@@ -250,8 +261,16 @@ def test_tracker_from_config(example_path, tmp_path):
     seq = load_sequence(example_path)
     th = tmp_path / "th.yaml"
     default_thresholds("paper", "placed").to_yaml(th)
-    cfg = load_config(None, {"tracker.n_particles": 4, "fitness.silhouette": "paper", "apso.w0": 0.4,
-                             "apso.thresholds": str(th), "hpso.range_scale": 0.5})  # fmt: skip
+    cfg = load_config(
+        None,
+        {
+            "tracker.n_particles": 4,
+            "fitness.silhouette": "paper",
+            "apso.w0": 0.4,
+            "apso.thresholds": str(th),
+            "hpso.range_scale": 0.5,
+        },
+    )
     tr = cfg.tracker(seq)
     assert tr.config == cfg.tracking and tr.observe_config == cfg.observe
     np.testing.assert_allclose(np.asarray(tr.params.levels), [0.4, 1.2, 2.0])

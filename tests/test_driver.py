@@ -25,9 +25,12 @@ FOUR_STEPS = (
     _step("position", ("rx", "ry", "rz"), TABLE2[0].segments),
     _step("orientation", ("alpha1", "beta1", "gamma1"), ()),
     _step("torso and head", ("beta2", "gamma2", "alpha9", "beta9", "gamma9"), ()),
-    _step("legs", ("alpha10", "beta10", "gamma10", "beta11", "alpha12", "beta12", "gamma12", "beta13"),
-          ("lupperleg", "llowerleg", "lfoot", "rupperleg", "rlowerleg", "rfoot")),
-)  # fmt: skip
+    _step(
+        "legs",
+        ("alpha10", "beta10", "gamma10", "beta11", "alpha12", "beta12", "gamma12", "beta13"),
+        ("lupperleg", "llowerleg", "lfoot", "rupperleg", "rlowerleg", "rfoot"),
+    ),
+)
 FIT = FitnessConfig(surface_points=100, edge_points=100, coverage_points=32)
 
 
@@ -37,11 +40,17 @@ def test_a_four_step_hierarchy_tracks_the_example_end_to_end(example_seq, exampl
     assert h.groups[0].start == 0 and h.groups[-1].stop == 4  # its own partial-evaluation layout
     runs = {}
     for partial in (True, False):
-        tr = Tracker(example_seq.cameras, example_tracker.dims, TrackerConfig(method="hpso", fitness=FIT,
-                     partial=partial), hierarchy=h, up=example_seq.up)  # fmt: skip
+        tr = Tracker(
+            example_seq.cameras,
+            example_tracker.dims,
+            TrackerConfig(method="hpso", fitness=FIT, partial=partial),
+            hierarchy=h,
+            up=example_seq.up,
+        )
         seen = []
-        runs[partial] = tr.run(example_seq, trials=2, seed=0, stop=5, progress=False,
-                               on_frame=lambda f, r, s: seen.append((f, r)))  # fmt: skip
+        runs[partial] = tr.run(
+            example_seq, trials=2, seed=0, stop=5, progress=False, on_frame=lambda f, r, s: seen.append((f, r))
+        )
     res = runs[True]
     assert res.quality.shape == (2, 4, 4) and res.result.shape == (2, 4, 4)
     np.testing.assert_array_equal(res.evaluations, 4 * 10 * 61 + 1)
@@ -54,8 +63,9 @@ def test_a_four_step_hierarchy_tracks_the_example_end_to_end(example_seq, exampl
     assert np.all(np.isfinite(res.errors(np.asarray(example_seq.ground_truth)[res.frames])))
     # the callback saw every frame, in order, as NumPy records with a trial axis
     assert [f for f, _ in seen] == [1, 2, 3, 4]
-    assert all(isinstance(r, FrameRecord) and isinstance(r.pose, np.ndarray) and r.pose.shape == (2, 31)
-               for _, r in seen)  # fmt: skip
+    assert all(
+        isinstance(r, FrameRecord) and isinstance(r.pose, np.ndarray) and r.pose.shape == (2, 31) for _, r in seen
+    )
     np.testing.assert_array_equal(np.stack([r.pose for _, r in seen], 1), runs[False].poses)
 
 
@@ -97,8 +107,12 @@ def test_init_pose_with_ground_truth_calibrates_the_radii_like_the_default_path(
 def test_trials_draw_from_fold_in_keys(example_seq, example_tracker):
     import jax
 
-    tr = Tracker(example_seq.cameras, example_tracker.dims, TrackerConfig(method="hpso", n_particles=N,
-                 fitness=TINY_FIT), up=example_seq.up)  # fmt: skip
+    tr = Tracker(
+        example_seq.cameras,
+        example_tracker.dims,
+        TrackerConfig(method="hpso", n_particles=N, fitness=TINY_FIT),
+        up=example_seq.up,
+    )
     pose0 = tr.pose_from_ground_truth(example_seq, 0)
     a = tr.init(pose0, 3, seed=11)
     b = tr.init(pose0, 3, key=jax.random.key(11))

@@ -19,9 +19,13 @@ GROUPS = [(n.name, [DOF_INDEX[d] for d in n.dofs if d]) for n in NODES]
 @pytest.fixture(scope="module")
 def evaluate(example_tracker):
     tr = example_tracker
-    f = jax.jit(lambda obs, poses, cfg_paper: jax.lax.cond(
-        cfg_paper, lambda: swarm_fitness(tr.model, tr.cameras, obs, poses, None, PAPER),
-        lambda: swarm_fitness(tr.model, tr.cameras, obs, poses, None, CFG)))  # fmt: skip
+    f = jax.jit(
+        lambda obs, poses, cfg_paper: jax.lax.cond(
+            cfg_paper,
+            lambda: swarm_fitness(tr.model, tr.cameras, obs, poses, None, PAPER),
+            lambda: swarm_fitness(tr.model, tr.cameras, obs, poses, None, CFG),
+        )
+    )
     return lambda obs, poses, paper=False: np.asarray(f(obs, jnp.asarray(poses, jnp.float32), paper))
 
 
@@ -75,8 +79,9 @@ def test_swarm_is_vmap_of_single_poses(example_tracker, example_obs, example_gt_
     np.testing.assert_allclose(np.asarray(batch), loop, rtol=1e-5, atol=1e-6)
 
 
-def test_big_swarms_are_evaluated_in_blocks_with_the_same_values(example_tracker, example_obs, example_gt_poses,
-                                                                 monkeypatch):  # fmt: skip
+def test_big_swarms_are_evaluated_in_blocks_with_the_same_values(
+    example_tracker, example_obs, example_gt_poses, monkeypatch
+):
     import apsojax.fitness as F
 
     tr, obs = example_tracker, example_obs[3]
@@ -116,7 +121,9 @@ def test_subset_ignores_other_segments(example_tracker, example_obs, example_gt_
     turned = pose.copy()
     turned[DOF_INDEX["gamma1"]] += 0.3  # the whole body turns: the subset changes
     for cfg in (CFG, PAPER):
-        f = np.asarray(swarm_fitness(tr.model, tr.cameras, obs, jnp.asarray(np.stack([pose, moved, turned])), trunk, cfg))
+        f = np.asarray(
+            swarm_fitness(tr.model, tr.cameras, obs, jnp.asarray(np.stack([pose, moved, turned])), trunk, cfg)
+        )
         assert f[0] == f[1]
         assert f[2] > f[0]
 

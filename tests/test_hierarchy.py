@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from apsojax.body import DOF_INDEX, DOF_NAMES, SEGMENT_NAMES
-from apsojax.hierarchy import TABLE2, Hierarchy, Step, flat_hierarchy, hpso_hierarchy, scatter_dofs
+from apsojax.hierarchy import TABLE2, flat_hierarchy, hpso_hierarchy, scatter_dofs
 
 # Written out from the paper's Table 2 (names and DOFs, in order).
 PAPER_TABLE2 = (

@@ -7,8 +7,8 @@ import pytest
 
 from apsojax.mocap import (
     BVH,
-    BVHError,
     JOINT_NAMES,
+    BVHError,
     joints15,
     load_bvh,
     load_clip,

@@ -26,8 +26,9 @@ def executed(tmp_path_factory):
 
     async def run(name):
         nb = nbformat.read(NOTEBOOKS / f"{name}.ipynb", as_version=4)
-        unexecuted = all(not c.get("outputs") and c.get("execution_count") is None
-                         for c in nb.cells if c.cell_type == "code")  # fmt: skip
+        unexecuted = all(
+            not c.get("outputs") and c.get("execution_count") is None for c in nb.cells if c.cell_type == "code"
+        )
         client = nbclient.NotebookClient(
             nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(folders[name])}}
         )

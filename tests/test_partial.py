@@ -5,8 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from apsojax.fitness import FitnessConfig, coverage, fixed_part, partial_swarm_fitness, swarm_fitness
 from apsojax.body import SEGMENT_NAMES
+from apsojax.fitness import FitnessConfig, coverage, fixed_part, partial_swarm_fitness, swarm_fitness
 from apsojax.hierarchy import flat_hierarchy, hpso_hierarchy, moved_segments, scatter_dofs
 
 
@@ -15,8 +15,19 @@ def test_moved_segments_follow_the_tree():
     assert moved_segments(("rx",)) == moved_segments(("alpha1",)) == frozenset(SEGMENT_NAMES)
     assert moved_segments(("beta5",)) == {"llowerarm", "lhand"}
     assert moved_segments(("gamma9",)) == {"neck", "head"}
-    assert moved_segments(("beta2",)) == {"torso", "neck", "head", "lclavicle", "lupperarm", "llowerarm", "lhand",
-                                          "rclavicle", "rupperarm", "rlowerarm", "rhand"}  # fmt: skip
+    assert moved_segments(("beta2",)) == {
+        "torso",
+        "neck",
+        "head",
+        "lclavicle",
+        "lupperarm",
+        "llowerarm",
+        "lhand",
+        "rclavicle",
+        "rupperarm",
+        "rlowerarm",
+        "rhand",
+    }
     assert moved_segments(("beta12",)) == {"rupperleg", "rlowerleg", "rfoot"}
 
 
@@ -41,8 +52,9 @@ def test_layout_covers_exactly_the_scored_moving_segments(scoring):
 
 
 @pytest.mark.parametrize("silhouette, scoring", [("symmetric", "placed"), ("paper", "whole")])
-def test_partial_equals_full_and_ranks_particles_the_same(example_tracker, example_obs, example_gt_poses,
-                                                          silhouette, scoring):  # fmt: skip
+def test_partial_equals_full_and_ranks_particles_the_same(
+    example_tracker, example_obs, example_gt_poses, silhouette, scoring
+):
     tr = example_tracker
     fc = FitnessConfig(silhouette=silhouette)
     h = hpso_hierarchy(scoring)
@@ -56,8 +68,9 @@ def test_partial_equals_full_and_ranks_particles_the_same(example_tracker, examp
             poses = scatter(pose, idx, valid, pose[idx] + u * h.half_range[k])
             cov = coverage(tr.model, tr.cameras, obs, pose, w <= 0) if silhouette == "symmetric" else None
             full = np.asarray(swarm_fitness(tr.model, tr.cameras, obs, poses, w, fc, cov))
-            fp = fixed_part(tr.model, tr.cameras, obs, pose, w, jnp.asarray(g.seg_index[j]),
-                            jnp.asarray(g.seg_valid[j]), fc)  # fmt: skip
+            fp = fixed_part(
+                tr.model, tr.cameras, obs, pose, w, jnp.asarray(g.seg_index[j]), jnp.asarray(g.seg_valid[j]), fc
+            )
             part = np.asarray(partial_swarm_fitness(tr.model, tr.cameras, obs, poses, fp, fc))
             assert np.all(np.isfinite(part))
             np.testing.assert_allclose(part, full, atol=2e-6, err_msg=f"step {k + 1}")
@@ -68,5 +81,13 @@ def test_partial_equals_full_and_ranks_particles_the_same(example_tracker, examp
 def test_partial_needs_the_2d_sampler(example_tracker, example_obs):
     tr = example_tracker
     with pytest.raises(ValueError, match="2d sampler"):
-        fixed_part(tr.model, tr.cameras, example_obs[0], jnp.zeros(31), None, jnp.arange(3), jnp.ones(3, bool),
-                   FitnessConfig(sampler="3d"))  # fmt: skip
+        fixed_part(
+            tr.model,
+            tr.cameras,
+            example_obs[0],
+            jnp.zeros(31),
+            None,
+            jnp.arange(3),
+            jnp.ones(3, bool),
+            FitnessConfig(sampler="3d"),
+        )

@@ -63,9 +63,7 @@ run_from_swarms = jax.jit(jax.vmap(_run_from_swarm))
 
 LOWER_R = jnp.full(2, -5.12)
 UPPER_R = jnp.full(2, 5.12)
-run_rastrigin = jax.jit(
-    jax.vmap(lambda key: pso.minimise_box(rastrigin, LOWER_R, UPPER_R, key, n_particles=30))
-)
+run_rastrigin = jax.jit(jax.vmap(lambda key: pso.minimise_box(rastrigin, LOWER_R, UPPER_R, key, n_particles=30)))
 
 
 def trajectory(fn, swarm, lower, upper, params, n_steps, args=None):
@@ -345,7 +343,10 @@ def test_optimistix_adapter():
     # One compilation serves both solvers: they differ only in array leaves.
     def solve(inertia_start, seed):
         solver = pso.PSOMinimiser(
-            key=jax.random.key(seed), lower=LOWER3, upper=UPPER3, half_range=5.0,
+            key=jax.random.key(seed),
+            lower=LOWER3,
+            upper=UPPER3,
+            half_range=5.0,
             params=pso.PSOParams(inertia_start=inertia_start),
         )
         y0 = jnp.zeros(3)

@@ -21,9 +21,22 @@ CAMERAS = ("cam0", "cam1", "cam2", "cam3")
 
 def test_joint_names():
     assert JOINT_NAMES == (
-        "pelvis", "thorax", "head", "lshoulder", "lelbow", "lwrist", "rshoulder", "relbow", "rwrist",
-        "lhip", "lknee", "lankle", "rhip", "rknee", "rankle",
-    )  # fmt: skip
+        "pelvis",
+        "thorax",
+        "head",
+        "lshoulder",
+        "lelbow",
+        "lwrist",
+        "rshoulder",
+        "relbow",
+        "rwrist",
+        "lhip",
+        "lknee",
+        "lankle",
+        "rhip",
+        "rknee",
+        "rankle",
+    )
 
 
 def test_load_example(example_path: Path):
@@ -114,7 +127,7 @@ def test_small_copy_is_valid(example_path: Path, tmp_path: Path):
 def test_missing_sequence_yaml(example_path: Path, tmp_path: Path):
     root = make_copy(example_path, tmp_path)
     (root / "sequence.yaml").unlink()
-    with pytest.raises(SequenceError, match=at(root / 'sequence.yaml', ": file not found")):
+    with pytest.raises(SequenceError, match=at(root / "sequence.yaml", ": file not found")):
         load_sequence(root)
     with pytest.raises(SequenceError, match="sequence folder not found"):
         load_sequence(tmp_path / "nowhere")
@@ -176,10 +189,10 @@ def test_camera_without_calibration(example_path: Path, tmp_path: Path):
 def test_missing_calibration_and_image_folder(example_path: Path, tmp_path: Path):
     root = make_copy(example_path, tmp_path)
     shutil.rmtree(root / "images" / "cam1")
-    with pytest.raises(SequenceError, match=at(root / 'images' / 'cam1', ": image folder of camera 'cam1' not found")):
+    with pytest.raises(SequenceError, match=at(root / "images" / "cam1", ": image folder of camera 'cam1' not found")):
         load_sequence(root)
     (root / "calibration.yaml").unlink()
-    with pytest.raises(SequenceError, match=at(root / 'calibration.yaml', ": file not found")):
+    with pytest.raises(SequenceError, match=at(root / "calibration.yaml", ": file not found")):
         load_sequence(root)
 
 
@@ -203,7 +216,7 @@ def test_image_size_mismatch(example_path: Path, tmp_path: Path):
 def test_last_frame_missing(example_path: Path, tmp_path: Path):
     root = make_copy(example_path, tmp_path)
     (root / "images" / "cam3" / "000001.png").unlink()
-    with pytest.raises(SequenceError, match=at(root / 'images' / 'cam3' / '000001.png', ": file not found")):
+    with pytest.raises(SequenceError, match=at(root / "images" / "cam3" / "000001.png", ": file not found")):
         load_sequence(root)
 
 
@@ -262,7 +275,7 @@ def test_one_nan_in_ground_truth(example_path: Path, tmp_path: Path):
 def test_partial_backgrounds(example_path: Path, tmp_path: Path):
     root = make_copy(example_path, tmp_path, backgrounds=True)
     (root / "backgrounds" / "cam3.png").unlink()
-    with pytest.raises(SequenceError, match=at(root / 'backgrounds' / 'cam3.png', ": background plate")):
+    with pytest.raises(SequenceError, match=at(root / "backgrounds" / "cam3.png", ": background plate")):
         load_sequence(root)
 
 

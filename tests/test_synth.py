@@ -74,8 +74,15 @@ def test_warns_when_the_subject_is_cut_off(walk, cmu_path, tmp_path):
     j = np.asarray(seq.ground_truth)
     narrow = ring_cameras(4, image_size=SIZE, f=400.0, target=camera_target(j), height=floor_height(j) + 1700.0)
     with pytest.warns(UserWarning, match="touches an image border"):
-        s = sequence_from_bvh(cmu_path / "02_01.bvh", tmp_path / "narrow", max_frames=FRAMES, cameras=narrow, seed=3,
-                              progress=False, ik_starts=1)  # fmt: skip
+        s = sequence_from_bvh(
+            cmu_path / "02_01.bvh",
+            tmp_path / "narrow",
+            max_frames=FRAMES,
+            cameras=narrow,
+            seed=3,
+            progress=False,
+            ik_starts=1,
+        )
     assert "WARNING" in (s.path / "README.md").read_text()
 
 

@@ -9,12 +9,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import count_compiles, frame_compiles
 
 from apsojax import Tracker, TrackerConfig, TrackerParams
 from apsojax.adaptive import Thresholds, derive_thresholds
 from apsojax.body import BodyDims
 from apsojax.fitness import FitnessConfig
-from helpers import count_compiles, frame_compiles
 
 # the same static configuration as tests/test_cli.py's, so the compiled programs are shared in a session
 TINY_FIT = FitnessConfig(silhouette="paper", surface_points=100, edge_points=100, coverage_points=32)
@@ -82,8 +82,12 @@ def test_vmap_over_trials_equals_separate_runs(example_seq, frames):
 def test_apso_state_machine_repeats_and_counts(example_seq, frames):
     obs, pose0 = frames
     # quality (at most 2) never reaches 10: every step is repeated up to w2, and the next frame starts at w2
-    never = Tracker(example_seq.cameras, BodyDims.from_joints(np.asarray(example_seq.ground_truth[0])),
-                    TrackerConfig(method="apso", n_particles=N, fitness=TINY_FIT), params=_params(10.0))  # fmt: skip
+    never = Tracker(
+        example_seq.cameras,
+        BodyDims.from_joints(np.asarray(example_seq.ground_truth[0])),
+        TrackerConfig(method="apso", n_particles=N, fitness=TINY_FIT),
+        params=_params(10.0),
+    )
     s, rec = never.step(never.init(pose0, 2, 0), obs[1])
     np.testing.assert_array_equal(np.asarray(rec.start_level[0]), 0)
     np.testing.assert_array_equal(np.asarray(rec.repeats[0]), 2)
@@ -105,8 +109,11 @@ def test_apso_state_machine_repeats_and_counts(example_seq, frames):
 
 def test_apso_uses_fewer_evaluations_than_hpso_with_derived_thresholds(example_seq, frames, example_gt_poses):
     obs, pose0 = frames
-    apso = Tracker(example_seq.cameras, BodyDims.from_joints(np.asarray(example_seq.ground_truth[0])),
-                   TrackerConfig(method="apso", n_particles=N, fitness=TINY_FIT))  # fmt: skip
+    apso = Tracker(
+        example_seq.cameras,
+        BodyDims.from_joints(np.asarray(example_seq.ground_truth[0])),
+        TrackerConfig(method="apso", n_particles=N, fitness=TINY_FIT),
+    )
     th = derive_thresholds(apso, example_seq, frames=range(4), progress=False)
     assert len(th.tau0) == STEPS and all(a <= b for a, b in zip(th.tau0, th.tau1))
     apso.params = TrackerParams.create(th, STEPS)

@@ -8,10 +8,10 @@ import cv2
 import numpy as np
 import pytest
 
+from apsojax import viz
 from apsojax.body import Body, BodyDims, joint_positions, zero_pose
 from apsojax.cameras import project
 from apsojax.render import render_sequence, render_silhouettes, ring_cameras
-from apsojax import viz
 
 SIZE = (160, 120)
 FRAMES = 3

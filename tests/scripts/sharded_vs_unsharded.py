@@ -11,14 +11,15 @@ import jax
 import numpy as np
 
 import apsojax
-from apsojax.fitness import FitnessConfig
-from apsojax.sequence import load_sequence
 from apsojax import Tracker, TrackerConfig
 from apsojax.driver import trial_mesh
+from apsojax.fitness import FitnessConfig
+from apsojax.sequence import load_sequence
 
 seq = load_sequence(apsojax.EXAMPLE)
-cfg = TrackerConfig(method="hpso", n_particles=4,
-                    fitness=FitnessConfig(surface_points=100, edge_points=100, coverage_points=32))  # fmt: skip
+cfg = TrackerConfig(
+    method="hpso", n_particles=4, fitness=FitnessConfig(surface_points=100, edge_points=100, coverage_points=32)
+)
 tr = Tracker.for_sequence(seq, cfg, calibrate=False)
 one = jax.devices()[:1]
 out = {"devices": len(jax.devices()), "mesh_devices": int(trial_mesh(4).devices.size)}
@@ -32,9 +33,18 @@ out["trials_evals_equal"] = bool(np.array_equal(sharded.evaluations, single.eval
 # 4 chunks of frames 0..8 sharded over 4 devices vs each chunk run on its own from its first frame
 chunked = tr.run_chunks(seq, 4, trials=1, seed=5, stop=9, progress=False)
 bounds = np.linspace(0, 9, 5).round().astype(int)
-alone = [tr.run(seq, trials=1, key=jax.random.fold_in(jax.random.key(5), c), start=int(a), stop=int(b), progress=False,
-                devices=one)
-         for c, (a, b) in enumerate(zip(bounds[:-1], bounds[1:]))]  # fmt: skip
+alone = [
+    tr.run(
+        seq,
+        trials=1,
+        key=jax.random.fold_in(jax.random.key(5), c),
+        start=int(a),
+        stop=int(b),
+        progress=False,
+        devices=one,
+    )
+    for c, (a, b) in enumerate(zip(bounds[:-1], bounds[1:]))
+]
 out["chunk_frames"] = chunked.frames.tolist()
 out["alone_frames"] = np.concatenate([r.frames for r in alone]).tolist()
 out["chunks_pose_maxdiff"] = float(np.max(np.abs(chunked.poses - np.concatenate([r.poses for r in alone], 1))))
