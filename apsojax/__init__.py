@@ -9,6 +9,7 @@ from . import (
     adaptive,
     body,
     cameras,
+    distributed,
     driver,
     fitness,
     hierarchy,

@@ -8,6 +8,8 @@ frame).
 
 from __future__ import annotations
 
+import queue
+import threading
 import time
 
 import equinox as eqx
@@ -85,6 +87,51 @@ def frame_program(problem: Problem, params, states, config, mesh=None, chunked: 
     if chunked:
         return _frame_chunked(problem, params, states, config)
     return _frame_batched(problem, params, states, config)
+
+
+class _Prefetch:
+    """``(frame, make(frame))`` for each frame in order, made up to ``depth`` frames ahead in a worker thread
+    (a bounded queue: memory stays bounded on long sequences); an exception in the worker is raised by the
+    consumer at the frame it happened, and leaving the ``with`` block early stops the worker."""
+
+    def __init__(self, make, frames, depth: int):
+        self.make, self.frames, self.depth = make, list(frames), int(depth)
+
+    def __enter__(self):
+        if self.depth <= 0:
+            return ((f, self.make(f)) for f in self.frames)
+        self.queue: queue.Queue = queue.Queue(maxsize=self.depth)
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._work, name="apsojax-prefetch", daemon=True)
+        self.thread.start()
+        return self._items()
+
+    def _work(self):
+        for f in self.frames:
+            try:
+                item = (f, self.make(f), None)
+            except BaseException as e:  # handed to the consumer, which raises it
+                item = (f, None, e)
+            while not self.stop.is_set():
+                try:
+                    self.queue.put(item, timeout=0.1)
+                    break
+                except queue.Full:
+                    continue
+            if self.stop.is_set() or item[2] is not None:
+                return
+
+    def _items(self):
+        for _ in self.frames:
+            f, value, error = self.queue.get()
+            if error is not None:
+                raise error
+            yield f, value
+
+    def __exit__(self, *exc):
+        if self.depth > 0:
+            self.stop.set()
+            self.thread.join(timeout=60)
 
 
 def _host(rec: FrameRecord) -> FrameRecord:
@@ -194,6 +241,28 @@ class Tracker:
         keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(n_trials))
         return jax.vmap(lambda k: init_state(pose0, k, self.hierarchy.n_steps, level))(keys)
 
+    def resume_state(self, result: TrackResult, pose0, n_trials: int, seed: int = 0, *, key=None) -> TrackState:
+        """The batched state after the last frame of ``result`` (e.g. a run folder's records,
+        :func:`apsojax.results.read_run`) of a run started from ``pose0`` with ``n_trials`` and ``seed``/``key``:
+        with it, :meth:`run` continues that run bitwise as if it had never stopped."""
+        state = self.init(pose0, n_trials, seed, key=key)
+        k = len(result.frames)
+        if k == 0:
+            return state
+        if result.poses.shape[0] != n_trials or result.next_level.shape[-1] != self.hierarchy.n_steps:
+            raise ValueError(
+                f"the records hold {result.poses.shape[0]} trials of {result.next_level.shape[-1]} "
+                f"steps; this run has {n_trials} trials of {self.hierarchy.n_steps} steps"
+            )
+        previous = result.poses[:, -2] if k > 1 else state.pose
+        return TrackState(
+            jnp.asarray(result.poses[:, -1], jnp.float32),
+            jnp.asarray(previous, jnp.float32),
+            jnp.asarray(result.next_level[:, -1], jnp.int32),
+            state.key,
+            jnp.full((n_trials,), k, jnp.int32),
+        )
+
     def step(self, states: TrackState, obs: Observations, mesh=None) -> tuple[TrackState, FrameRecord]:
         """One frame for every trial in ``states`` (one compiled call; sharded over ``mesh`` if given)."""
         return frame_program(self.problem(obs), self.params, states, self.config, mesh)
@@ -212,9 +281,12 @@ class Tracker:
         devices=None,
         on_frame=None,
         key=None,
+        state: TrackState | None = None,
+        first: int | None = None,
+        prefetch: int = 2,
     ) -> TrackResult:
         """Track frames ``start+1 .. stop-1`` of ``seq`` from ``pose0`` at frame ``start`` (default: IK of the
-        ground truth there); frames are read from disk one at a time.
+        ground truth there).
 
         With ``batch`` (default) the ``trials`` run as one vmapped program per frame, sharded over
         ``devices`` (default: every visible device; see :func:`trial_mesh`). Without it they run one after
@@ -224,30 +296,46 @@ class Tracker:
         called after every frame with that frame's `FrameRecord` (NumPy, leading trial axis) and the seconds
         its call took, e.g. to append it to a run folder, so that an interruption loses nothing. ``key``
         (default ``jax.random.key(seed)``) is the run's key: trial i draws from ``fold_in(key, i)``.
+
+        To continue a run (e.g. :func:`apsojax.results.resume_state` of a run folder), pass its batched
+        ``state`` and the ``first`` frame still to track: the frames ``first .. stop-1`` are tracked from it,
+        bitwise as the uninterrupted run tracks them.
+
+        The observations of the next ``prefetch`` frames are read and prepared in a worker thread while the
+        device searches the current one (0: in series); errors there surface here, naming the file.
         """
         from tqdm.auto import tqdm
 
         stop = seq.n_frames if stop is None else stop
-        pose0 = self.pose_from_ground_truth(seq, start) if pose0 is None else pose0
-        states = self.init(pose0, trials, seed, key=key)
+        if state is None:
+            pose0 = self.pose_from_ground_truth(seq, start) if pose0 is None else pose0
+            state = self.init(pose0, trials, seed, key=key)
+        trials = int(state.pose.shape[0])
+        first = start + 1 if first is None else first
         groups = [slice(0, trials)] if batch else [slice(i, i + 1) for i in range(trials)]
         mesh = trial_mesh(trials, devices) if batch else None
+        if mesh is not None:  # placed as the program returns it, so the second frame does not compile again
+            spec = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(TRIAL_AXIS))
+            state = jax.device_put(state, spec)
         records, seconds = [], []
-        frames = range(start + 1, stop)
-        for f in tqdm(frames, desc=f"{self.config.method} {seq.name}", disable=not progress, unit="frame"):
-            obs = self.observations(seq, f)
-            t0 = time.perf_counter()
-            new, recs = [], []
-            for g in groups:
-                s, rec = self.step(jax.tree.map(lambda a: a[g], states), obs, mesh)
-                new.append(s)
-                recs.append(rec)
-            states = jax.tree.map(lambda *a: jnp.concatenate(a), *new) if len(new) > 1 else new[0]
-            rec = _host(jax.tree.map(lambda *a: jnp.concatenate(a), *recs) if len(recs) > 1 else recs[0])
-            seconds.append(time.perf_counter() - t0)
-            records.append(rec)
-            if on_frame is not None:
-                on_frame(f, rec, seconds[-1])
+        frames = range(first, stop)
+        with _Prefetch(lambda f: self.observations(seq, f), frames, prefetch) as observed:
+            bar = tqdm(
+                observed, total=len(frames), desc=f"{self.config.method} {seq.name}", disable=not progress, unit="frame"
+            )
+            for f, obs in bar:
+                t0 = time.perf_counter()
+                new, recs = [], []
+                for g in groups:
+                    s, rec = self.step(jax.tree.map(lambda a: a[g], state), obs, mesh)
+                    new.append(s)
+                    recs.append(rec)
+                state = jax.tree.map(lambda *a: jnp.concatenate(a), *new) if len(new) > 1 else new[0]
+                rec = _host(jax.tree.map(lambda *a: jnp.concatenate(a), *recs) if len(recs) > 1 else recs[0])
+                seconds.append(time.perf_counter() - t0)
+                records.append(rec)
+                if on_frame is not None:
+                    on_frame(f, rec, seconds[-1])
         return TrackResult.from_records(records, seconds, np.asarray(frames))
 
     def run_chunks(

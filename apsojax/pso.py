@@ -129,8 +129,8 @@ class SwarmState(eqx.Module):
     """The swarm between two moves.
 
     `iteration` is the number of moves made so far (k of eq. 2 for the next move); `n_evaluations` counts every
-    particle evaluation, the initial swarm's included. `key` is never consumed: move k draws from
-    ``fold_in(key, k)``.
+    particle evaluation, the initial swarm's included. `key` is never consumed: move k's random numbers are a
+    function of (key, k) (see `_uniforms`).
     """
 
     x: Float[Array, "particles dims"]
@@ -191,12 +191,33 @@ def _inertia(iteration: Int[Array, ""], params: PSOParams, dtype) -> Float[Array
     return params.inertia_start * jnp.exp(-iteration.astype(dtype) * params.delta_alpha)
 
 
-def _move(state: SwarmState, params: PSOParams, lower: Array, upper: Array, key: PRNGKeyArray):
+def _uniforms(key: PRNGKeyArray, iteration: Int[Array, ""], shape: tuple[int, ...], dtype, max_moves: int) -> Array:
+    """U[0, 1) numbers of ``shape`` for move ``iteration``: a function of (key, iteration) alone.
+
+    # NOTE: measured in experiments/bench_pso.py, random numbers were ~90% of a move's cost on CPU:
+    # `jax.random.uniform` hashes once per number (partitionable threefry) inside a rolled loop. For threefry
+    # keys, move k instead hashes the counters k·n .. k·n + n − 1 with one `threefry_2x32` call (each hash
+    # gives 2 words): 7.6 -> 2.6 µs per move at the tracker's 10 particles × 3 DOFs. Other key types, and
+    # counts that would wrap 2³², fall back to `uniform(fold_in(key, k))`.
+    """
+    n = math.prod(shape)
+    typed = jnp.issubdtype(key.dtype, jax.dtypes.prng_key)
+    threefry = str(jax.random.key_impl(key)) == "threefry2x32" if typed else key.shape == (2,)
+    if not threefry or n * (max_moves + 1) >= 2**32:
+        return jax.random.uniform(jax.random.fold_in(key, iteration), shape, dtype)
+    kd = jax.random.key_data(key) if typed else key
+    counts = jnp.arange(n, dtype=jnp.uint32) + iteration.astype(jnp.uint32) * jnp.uint32(n)
+    bits = jax.extend.random.threefry_2x32((kd[0], kd[1]), counts)
+    # the 23 high bits as the mantissa of a float in [1, 2), minus 1: `jax.random.uniform`'s own mapping
+    u = jax.lax.bitcast_convert_type((bits >> 9) | jnp.uint32(0x3F800000), jnp.float32) - 1.0
+    return u.reshape(shape).astype(dtype)
+
+
+def _move(state: SwarmState, params: PSOParams, lower: Array, upper: Array, max_moves: int):
     """Positions and velocities after one move (eq. 1), with the damping wall at the bounds."""
     shape, dtype = state.x.shape, state.x.dtype
-    # NOTE: one draw of every random number the move needs (φ1, φ2 and the wall's fractions): one threefry call
-    # per move instead of one per quantity.
-    u = jax.random.uniform(key, (3, *shape), dtype)
+    # every random number the move needs (φ1, φ2 and the wall's fractions) in one draw
+    u = _uniforms(state.key, state.iteration, (3, *shape), dtype, max_moves)
     v = (
         _inertia(state.iteration, params, dtype) * state.v
         + params.c1 * u[0] * (state.pbest_x - state.x)
@@ -276,7 +297,7 @@ class PSO(eqx.Module):
     def step(self, fn: FitnessFn, state: SwarmState, args: PyTree, bounds: Bounds) -> SwarmState:
         """One move of the swarm (eq. 1 with w_k of eq. 2), then one evaluation of it."""
         lower, upper = jnp.asarray(bounds.lower), jnp.asarray(bounds.upper)
-        x, v = _move(state, self.params, lower, upper, jax.random.fold_in(state.key, state.iteration))
+        x, v = _move(state, self.params, lower, upper, self.max_iterations)
         return _fold(state, x, v, _evaluate(fn, x, args), moved=True)[0]
 
     def terminate(self, fn: FitnessFn, state: SwarmState, args: PyTree, bounds: Bounds):
@@ -425,11 +446,11 @@ class PSOMinimiser(optx.AbstractMinimiser):
 
     def step(self, fn, y, args, options, state, tags):
         lower, upper, _ = self._flat_bounds(y)
-        swarm = state.swarm
-        key = jax.random.fold_in(self._load_key(swarm.key), swarm.iteration)
-        x, v = _move(swarm, self.params, lower, upper, key)
+        stored = state.swarm
+        swarm = eqx.tree_at(lambda s: s.key, stored, self._load_key(stored.key))
+        x, v = _move(swarm, self.params, lower, upper, 2**20)  # optimistix's max_steps is not known here
         f, aux_batch = self._evaluate(fn, x, y.shape, args)
-        swarm, improved, best = _fold(swarm, x, v, f, moved=True)
+        swarm, improved, best = _fold(stored, x, v, f, moved=True)
         aux = jax.tree.map(lambda new, old: jnp.where(improved, new[best], old), aux_batch, state.aux)
         return swarm.gbest_x.reshape(y.shape), _PSOMinimiserState(swarm, aux), aux
 

@@ -73,6 +73,7 @@ __all__ = [
     "to_json",
     "write_json",
     "stop_reason",
+    "run_status",
     "TRUNCATED",
 ]
 
@@ -83,7 +84,7 @@ SPREADS = {"trials": "std_across_trials", "frames": "std_across_frames"}
 class TrackResult(NamedTuple):
     """Per trial and frame (arrays of shape (trials, frames, ...)); ``seconds`` per frame for the batch.
 
-    The first eight fields are :class:`apsojax.track.FrameRecord`'s, stacked over frames (``poses`` is its
+    The first nine fields are :class:`apsojax.track.FrameRecord`'s, stacked over frames (``poses`` is its
     ``pose``); ``result`` holds each step's PSO result code (:class:`apsojax.pso.RESULTS`, 0: the inertia
     schedule ran to its end; 1: cut short by ``max_iterations``).
     """
@@ -96,6 +97,8 @@ class TrackResult(NamedTuple):
     repeats: np.ndarray
     evaluations: np.ndarray
     result: np.ndarray
+    next_level: np.ndarray  # the inertia level each step starts the next frame with (with `poses`, what a
+    # resumed run needs: see `resume_state`)
     seconds: np.ndarray  # (frames,) wall time of each frame's batched call (the first includes compilation)
     frames: np.ndarray  # (frames,) sequence frame indices
 
@@ -285,11 +288,36 @@ def to_json(obj: Any) -> str:
     return json.dumps(clean(obj), indent=1, allow_nan=False) + "\n"
 
 
+# Fault injection for tests: with APSOJAX_KILL_AT_REPLACE=N the process SIGKILLs itself in the middle of its
+# N-th atomic file replacement (the new file written, not yet renamed), as a power cut would stop it; with
+# APSOJAX_KILL_AFTER_FRAMES=K, right after a RunWriter has written its K-th frame.
+_REPLACES = [0]
+
+
 def _replace(path: Path, data: bytes) -> None:
-    """Write ``path`` atomically: a reader sees the old file or the new one, never half of one."""
+    """Write ``path`` atomically and durably (write a temporary file, fsync, rename, fsync the folder): a reader,
+    or a run resumed after a crash, sees the old file or the new one, never half of one."""
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(data)
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    _REPLACES[0] += 1
+    if os.environ.get("APSOJAX_KILL_AT_REPLACE") == str(_REPLACES[0]):
+        import signal
+
+        os.kill(os.getpid(), signal.SIGKILL)
     os.replace(tmp, path)
+    try:
+        fd = os.open(path.parent, os.O_RDONLY)
+    except OSError:  # a folder that cannot be opened (some platforms): the rename is still atomic
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 def write_json(path: str | Path, obj: Any) -> None:
@@ -338,6 +366,7 @@ class RunWriter:
         meta: Mapping[str, Any] | None = None,
         config=None,
         body=None,
+        initial_pose=None,
         summary_every: float = 1.0,
     ):
         from . import __version__
@@ -358,6 +387,10 @@ class RunWriter:
             self.info["config"] = config.to_dict()
         if body is not None:
             body.to_yaml(self.path / "body.yaml")
+        if initial_pose is not None:  # what a resumed run starts its first frame's `previous` from
+            buf = io.BytesIO()
+            np.save(buf, np.asarray(initial_pose, np.float32), allow_pickle=False)
+            _replace(self.path / "initial_pose.npy", buf.getvalue())
         self.info.update(
             machine=machine(),
             commit=git_commit(),
@@ -366,13 +399,32 @@ class RunWriter:
         )
         self._write(f"running: 0 of {self.n} frames")
 
-    def _allocate(self, chunk: TrackResult) -> dict[str, np.ndarray]:
+    def _allocate(self, chunk: TrackResult, keep: int = 0) -> dict[str, np.ndarray]:
+        """Full-length memory-mapped arrays, their first ``keep`` frames from ``chunk`` (a resumed run's)."""
         arrays = {}
         for field, a in chunk._asdict().items():
             dtype = np.float32 if field in _ARRAYS else a.dtype
             shape = (self.n,) if a.ndim == 1 else (a.shape[0], self.n, *a.shape[2:])
-            m = np.lib.format.open_memmap(_file(self.path, field), mode="w+", dtype=dtype, shape=shape)
+            path = _file(self.path, field)
+            if keep:
+                old = np.load(path, mmap_mode="r", allow_pickle=False)
+                if old.shape == shape and old.dtype == dtype:  # a killed run's arrays: continue them in place
+                    del old
+                    arrays[field] = np.lib.format.open_memmap(path, mode="r+")
+                    continue
+                del old
+            # a new file beside the old one, renamed over it once it holds the kept frames (a kill in between
+            # leaves the old file, which holds the same frames)
+            tmp = path.with_name(path.name + ".tmp")
+            m = np.lib.format.open_memmap(tmp, mode="w+", dtype=dtype, shape=shape)
             m[...] = np.nan if np.issubdtype(dtype, np.floating) else -1  # "not written": never a valid value
+            if keep:
+                if a.ndim == 1:
+                    m[:keep] = a[:keep]
+                else:
+                    m[:, :keep] = a[:, :keep]
+            m.flush()
+            os.replace(tmp, path)
             arrays[field] = m
         return arrays
 
@@ -394,11 +446,37 @@ class RunWriter:
         self.summary.add(chunk, truth)
         if time.perf_counter() - self._written >= self.every:
             self._write(f"running: {self.k} of {self.n} frames")
+        if os.environ.get("APSOJAX_KILL_AFTER_FRAMES") == str(self.k):
+            import signal
+
+            os.kill(os.getpid(), signal.SIGKILL)
+
+    @classmethod
+    def reopen(cls, path, *, ground_truth=None, summary_every: float = 1.0) -> "RunWriter":
+        """Continue writing a run folder that stopped (killed, interrupted) after its last complete frame: the
+        frames it holds are kept and counted into the summary, the next :meth:`append` writes the frame after
+        them. See :func:`resume_state` for the state a tracker continues from."""
+        path = Path(path)
+        run = read_run(path)
+        self = cls.__new__(cls)
+        self.path, self.k, self.info = path, len(run.result.frames), run.info
+        self.n = int(run.info["frames_total"])
+        self.truth, self.summary, self.closed, self.every = ground_truth, RunningSummary(), False, summary_every
+        if self.k:
+            truth = None if ground_truth is None else np.asarray(ground_truth)[run.result.frames]
+            self.summary.add(run.result, truth)
+        self._t0 = time.perf_counter() - float(run.info.get("wall_seconds") or 0.0)
+        self._arrays = self._allocate(run.result, keep=self.k) if self.k else None
+        self._write(f"running: {self.k} of {self.n} frames (resumed)")
+        return self
 
     def _write(self, status: str) -> None:
         self._written = time.perf_counter()
+        for m in (self._arrays or {}).values():  # the frames counted below are on disk before the count is
+            m.flush()
         s = self.summary.as_dict()
         self.info.update(status=status, frames_written=self.k, wall_seconds=time.perf_counter() - self._t0, summary=s)
+        self.info.update(pid=os.getpid(), host=platform.node(), heartbeat=time.time())
         rows = [_flat(r) for r in s["per_trial"]]
         text = io.StringIO()
         w = csv.DictWriter(text, list(rows[0]) if rows else ["trial"], lineterminator="\n")
@@ -435,6 +513,29 @@ class RunWriter:
         self.close(None if e is None else f"interrupted: {stop_reason(e)}")
 
 
+def run_status(info: Mapping[str, Any]) -> str:
+    """``"complete"``, ``"interrupted"`` (stopped by an error or Ctrl-C, and said so), ``"running"`` (its process
+    is alive) or ``"died"`` (it says running, but the process that wrote it is gone: killed, or the machine
+    stopped) — from a run's summary.json. On another host than the writer's, a run whose heartbeat is older
+    than 10 minutes counts as died."""
+    status = str(info.get("status", ""))
+    if status == "complete":
+        return "complete"
+    if status.startswith("interrupted"):
+        return "interrupted"
+    pid, host = info.get("pid"), info.get("host")
+    if pid is not None and host == platform.node():
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            return "died"
+        except PermissionError:  # alive, another user's
+            return "running"
+        return "running"
+    beat = info.get("heartbeat")
+    return "running" if beat is not None and time.time() - float(beat) < 600 else "died"
+
+
 class Run(NamedTuple):
     """A run folder read back: its records, its summary (:func:`summarise`'s keys) and all of summary.json."""
 
@@ -450,6 +551,12 @@ def read_run(path) -> Run:
         raise FileNotFoundError(f"{path / 'summary.json'}: not found; is {path} a run folder (`apsojax track`)?")
     info = json.loads((path / "summary.json").read_text())
     k = int(info["frames_written"])
+    if k:  # only frames whose every record was written (a crash may lose pages the summary counted)
+        frames = np.load(_file(path, "frames"), mmap_mode="r", allow_pickle=False)
+        evals = np.load(_file(path, "evaluations"), mmap_mode="r", allow_pickle=False)
+        ok = (np.asarray(frames[:k]) >= 0) & np.all(np.asarray(evals[:, :k]) >= 0, axis=0)
+        k = int(np.argmin(ok)) if not ok.all() else k
+        del frames, evals
     if k == 0:
         return Run(TrackResult.from_records([], [], []), info["summary"], info)
     cols = {}

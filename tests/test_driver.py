@@ -71,7 +71,7 @@ def test_a_four_step_hierarchy_tracks_the_example_end_to_end(example_seq, exampl
 
 def test_apso_with_a_custom_hierarchy_needs_its_own_thresholds(example_seq, example_tracker):
     h = Hierarchy.build(FOUR_STEPS, "placed")
-    with pytest.raises(ValueError, match="12 steps, the hierarchy has 4"):
+    with pytest.raises(ValueError, match="12 steps, but the hierarchy has 4"):
         Tracker(example_seq.cameras, example_tracker.dims, TrackerConfig(method="apso"), hierarchy=h)
 
 
@@ -119,3 +119,18 @@ def test_trials_draw_from_fold_in_keys(example_seq, example_tracker):
     assert np.array_equal(jax.random.key_data(a.key), jax.random.key_data(b.key))
     c = tr.init(pose0, 3, key=jax.random.fold_in(jax.random.key(11), 1))  # e.g. run_chunks' chunk 1
     assert not np.array_equal(jax.random.key_data(a.key), jax.random.key_data(c.key))
+
+
+def test_a_trial_run_alone_does_not_depend_on_how_many_run_beside_it(example_seq, example_tracker):
+    """Trial i always draws from fold_in(key, i). Run one by one (``batch=False``), trial 0 of a 2-trial run is
+    bitwise the 1-trial run; batched, the 2-trial program may round differently (README, Reproducibility)."""
+    tr = Tracker(
+        example_seq.cameras,
+        example_tracker.dims,
+        TrackerConfig(method="hpso", n_particles=N, fitness=TINY_FIT),
+        up=example_seq.up,
+    )
+    one = tr.run(example_seq, trials=1, seed=2, stop=3, progress=False)
+    two = tr.run(example_seq, trials=2, seed=2, stop=3, progress=False, batch=False)
+    np.testing.assert_array_equal(two.poses[:1], one.poses)
+    assert not np.array_equal(two.poses[1], two.poses[0])

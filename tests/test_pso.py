@@ -364,3 +364,21 @@ def test_optimistix_adapter():
     assert int(sol.stats["num_steps"]) == 0 and int(sol.stats["n_evaluations"]) == 10
     np.testing.assert_allclose(sol.aux, 2.0 * sol.value, rtol=1e-6)
     assert float(sphere(sol.value, CENTRE)) <= float(sphere(jnp.zeros(3), CENTRE))
+
+
+def test_move_randoms_are_uniform_and_a_function_of_key_and_move():
+    from apsojax.pso import _uniforms
+
+    key = jax.random.key(0)
+    u0 = np.asarray(_uniforms(key, jnp.int32(0), (3, 10, 4), jnp.float32, 60))
+    u1 = np.asarray(_uniforms(key, jnp.int32(1), (3, 10, 4), jnp.float32, 60))
+    np.testing.assert_array_equal(
+        u0, np.asarray(jax.jit(_uniforms, static_argnums=(2, 3, 4))(key, 0, (3, 10, 4), jnp.float32, 60))
+    )
+    assert not np.any(u0 == u1) and u0.min() >= 0.0 and u0.max() < 1.0
+    big = np.asarray(_uniforms(key, jnp.int32(5), (3, 100, 100), jnp.float32, 60))
+    assert abs(big.mean() - 0.5) < 0.01 and abs(big.var() - 1 / 12) < 0.005  # U[0, 1)
+    assert np.histogram(big, bins=10, range=(0, 1))[0].min() > 0.09 * big.size
+    # other key types take jax.random's own path
+    rbg = np.asarray(_uniforms(jax.random.key(0, impl="rbg"), jnp.int32(0), (3, 10, 4), jnp.float32, 60))
+    assert rbg.shape == (3, 10, 4) and 0.0 <= rbg.min() and rbg.max() < 1.0

@@ -35,6 +35,7 @@ def run():
                 repeats=np.array([[0, 1], [0, 0], [2, 1]], np.int32) * f,
                 evaluations=np.array([100, 200, 300 + f], np.int32),
                 result=np.array([[0, 1], [0, 0], [1, 1]]) * (f % 2),
+                next_level=np.full((3, 2), (f + 1) % 3, np.int32),
             )
         )
     return records, TrackResult.from_records(records, SECONDS, FRAMES), truth

@@ -133,7 +133,7 @@ def test_overlay_run_reads_a_run_directory(scene, tmp_path):
             pose = np.stack([poses[f], poses[f] + 10.0])  # two trials
             joints = np.stack([np.asarray(joint_positions(body, p)) for p in pose])
             ones = np.ones((2, 12), np.int32)
-            w.append(f, (pose, joints, np.zeros(2), ones, ones, ones, np.ones(2, np.int32), 0 * ones), 0.1)
+            w.append(f, (pose, joints, np.zeros(2), ones, ones, ones, np.ones(2, np.int32), 0 * ones, ones), 0.1)
     files = viz.overlay_run(run, seq, tmp_path / "out", trial=1, mp4=False)
     assert [f.name for f in files] == ["frame_000001.png", "frame_000002.png"]
     (run / "body.yaml").unlink()  # now estimated from the ground truth at the start frame
