@@ -54,8 +54,10 @@ class Thresholds:
     def __post_init__(self):
         if len(self.tau0) != len(self.tau1) or not self.tau0:
             raise ThresholdError(f"tau0 and tau1 need one value per step, got {len(self.tau0)} and {len(self.tau1)}")
-        if not all(np.isfinite(self.tau0)) or not all(np.isfinite(self.tau1)):
-            raise ThresholdError("thresholds must be finite numbers")
+        with np.errstate(over="ignore"):
+            finite = all(np.isfinite(np.float32(x)) for x in (*self.tau0, *self.tau1))
+        if not finite:
+            raise ThresholdError("thresholds must be finite numbers (within float32)")
         if any(a > b for a, b in zip(self.tau0, self.tau1)):
             raise ThresholdError("every tau0 must be <= its tau1")
         if self.steps and len(self.steps) != len(self.tau0):

@@ -27,6 +27,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import numbers
 from pathlib import Path
 from typing import Mapping, NamedTuple
 
@@ -37,6 +38,7 @@ import numpy as np
 import yaml
 from jaxtyping import Array, Float, Int
 
+from .joints import JOINT_NAMES
 from .yamlio import load_yaml
 
 DOF_NAMES: tuple[str, ...] = (
@@ -74,24 +76,6 @@ DOF_NAMES: tuple[str, ...] = (
 )
 N_DOF = 31
 DOF_INDEX: dict[str, int] = {n: i for i, n in enumerate(DOF_NAMES)}
-
-JOINT_NAMES: tuple[str, ...] = (
-    "pelvis",
-    "thorax",
-    "head",
-    "lshoulder",
-    "lelbow",
-    "lwrist",
-    "rshoulder",
-    "relbow",
-    "rwrist",
-    "lhip",
-    "lknee",
-    "lankle",
-    "rhip",
-    "rknee",
-    "rankle",
-)  # the 15 joints of DATASET.md, HumanEva order
 
 
 class _Node(NamedTuple):
@@ -253,6 +237,11 @@ class BodyError(ValueError):
     """A body-dimension file or value is invalid."""
 
 
+MAX_BODY_MM = 1.0e5
+"""The largest length or radius a body may have (100 m): beyond any subject, and far from float32's limit, so
+that forward kinematics and projection stay finite."""
+
+
 @dataclasses.dataclass(frozen=True)
 class BodyDims:
     """Segment lengths (mm; ``shoulder_drop`` in degrees) and cone end radii (mm) of one subject."""
@@ -261,16 +250,20 @@ class BodyDims:
     radii: Mapping[str, tuple[float, float]] = dataclasses.field(default_factory=lambda: dict(_DEFAULT_RADII))
 
     def __post_init__(self):
+        number = lambda v: isinstance(v, numbers.Real) and not isinstance(v, bool)  # noqa: E731
         for k, v in self.lengths.items():
             if k not in _DEFAULT_LENGTHS:
                 raise BodyError(f"unknown body length {k!r}; known: {sorted(_DEFAULT_LENGTHS)}")
-            if not (math.isfinite(v) and (v > 0 or k == "shoulder_drop")):
-                raise BodyError(f"body length {k!r} must be a positive finite number, got {v!r}")
+            if k == "shoulder_drop":
+                if not (number(v) and -90.0 < v < 90.0):
+                    raise BodyError(f"body length 'shoulder_drop' must be an angle in (-90, 90) degrees, got {v!r}")
+            elif not (number(v) and 0 < v <= MAX_BODY_MM):
+                raise BodyError(f"body length {k!r} must be a number in (0, {MAX_BODY_MM:g}] mm, got {v!r}")
         for k, v in self.radii.items():
             if k not in _DEFAULT_RADII:
                 raise BodyError(f"unknown segment {k!r} in radii; known: {list(SEGMENT_NAMES)}")
-            if len(v) != 2 or not all(math.isfinite(r) and r > 0 for r in v):
-                raise BodyError(f"radii of {k!r} must be two positive numbers, got {v!r}")
+            if len(v) != 2 or not all(number(r) and 0 < r <= MAX_BODY_MM for r in v):
+                raise BodyError(f"radii of {k!r} must be two numbers in (0, {MAX_BODY_MM:g}] mm, got {v!r}")
         object.__setattr__(self, "lengths", {**_DEFAULT_LENGTHS, **{k: float(v) for k, v in self.lengths.items()}})
         object.__setattr__(
             self, "radii", {**_DEFAULT_RADII, **{k: (float(v[0]), float(v[1])) for k, v in self.radii.items()}}

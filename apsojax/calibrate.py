@@ -14,6 +14,7 @@ perturbations of one joint scored better than the truth in 92 of 780 probes with
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 from typing import NamedTuple
 
 import equinox as eqx
@@ -22,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import pso
-from .body import SEGMENT_NAMES, Body, BodyDims
+from .body import SEGMENT_NAMES, Body, BodyDims, BodyError
 from .cameras import Cameras
 from .fitness import FitnessConfig, Model, Observations, fitness_one, make_model
 
@@ -136,15 +137,20 @@ def resolve_body(
                 f"{seq.path}: no ground truth to estimate the body from; give body dimensions "
                 "(`body:` in the config, a BodyDims YAML)"
             )
-        dims = BodyDims.from_joints(np.asarray(seq.ground_truth[frame]))
+        try:
+            dims = BodyDims.from_joints(np.asarray(seq.ground_truth[frame]))
+        except BodyError as e:
+            gt_file = Path(seq.path) / "ground_truth" / "joints.npy"
+            raise BodyError(f"{gt_file}: frame {frame}: cannot estimate the body from these joints: {e}") from e
     if not calibrate:
         return dims, None
-    if pose is None:
-        if seq.ground_truth is None:
-            raise ValueError(f"{seq.path}: radius calibration needs a known pose at frame {frame}")
-        pose = fit_pose(Body.create(dims, up=seq.up), np.asarray(seq.ground_truth[frame])).pose
+    if pose is None and seq.ground_truth is None:
+        raise ValueError(f"{seq.path}: radius calibration needs a known pose at frame {frame}")
+    # the frame's images first: a bad image or silhouette is reported before the IK compiles
     oc = ObserveConfig() if observe_config is None else observe_config
     obs = device_observations(observe(seq, frame, oc, coverage_points=fitness.coverage_points), seq.cameras)
+    if pose is None:
+        pose = fit_pose(Body.create(dims, up=seq.up), np.asarray(seq.ground_truth[frame])).pose
     cal = calibrate_radii(
         dims,
         seq.cameras,

@@ -46,6 +46,15 @@ NEAR_MM = 1.0
 FOV_MARGIN = 1.5
 """Points beyond this multiple of the image corners' normalized radius do not project."""
 
+MAX_IMAGE_SIDE = 65536
+"""The largest image width or height a calibration may give (pixels)."""
+
+MAX_DIST = 1.0e3
+"""The largest |coefficient| of a distortion model accepted (real lenses stay within a few units)."""
+
+MAX_TRANSLATION_MM = 1.0e8
+"""The farthest a camera may sit from the world origin (100 km), so that float32 keeps its precision."""
+
 INVALID_UV = -1.0e4
 """Pixel coordinate given to points that do not project: finite, and outside any image."""
 
@@ -79,12 +88,15 @@ def _as_size(size: Any) -> tuple[int, int]:
     try:
         values = [v.item() if isinstance(v, np.generic) else v for v in np.asarray(size, dtype=object).ravel()]
     except Exception as e:  # noqa: BLE001 - anything unconvertible is the same user error
-        raise ValueError(f"image size must be two positive integers (width, height), got {size!r}") from e
+        raise ValueError(f"image size must be two positive integers (width, height), got {size!r:.80}") from e
     ok = len(values) == 2 and all(
-        isinstance(v, (int, float)) and not isinstance(v, bool) and float(v).is_integer() and v > 0 for v in values
+        isinstance(v, (int, float)) and not isinstance(v, bool) and float(v).is_integer() and 0 < v <= MAX_IMAGE_SIDE
+        for v in values
     )
     if not ok:
-        raise ValueError(f"image size must be two positive integers (width, height), got {size!r}")
+        raise ValueError(
+            f"image size must be two positive integers (width, height) up to {MAX_IMAGE_SIDE}, got {size!r:.80}"
+        )
     return int(values[0]), int(values[1])
 
 
@@ -168,7 +180,7 @@ class Cameras(eqx.Module):
         for label, col in columns.items():
             if len(col) != c:
                 raise ValueError(f"{label} has {len(col)} entries for {c} cameras {list(names)}")
-        checked = [_check_camera(n, K[i], dist[i], rvec_or_R[i], t[i]) for i, n in enumerate(names)]
+        checked = [_check_camera(n, K[i], dist[i], rvec_or_R[i], t[i], sizes[i]) for i, n in enumerate(names)]
         Ks, dists, Rs, ts = (np.stack(col) for col in zip(*checked))
         return cls(names, _shared_size(names, sizes), Ks, dists, Rs, ts)
 
@@ -214,9 +226,11 @@ def _finite(name: str, label: str, value: Any) -> np.ndarray:
     try:
         a = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError) as e:
-        raise ValueError(f"camera {name!r}: {label} must be numbers, got {value!r}") from e
+        raise ValueError(f"camera {name!r}: {label} must be numbers, got {value!r:.80}") from e
     if not np.all(np.isfinite(a)) or np.any(np.abs(a) > np.finfo(np.float32).max):
-        raise ValueError(f"camera {name!r}: {label} contains NaN or inf (or a value beyond float32): {a.tolist()}")
+        raise ValueError(
+            f"camera {name!r}: {label} contains NaN or inf (or a value beyond float32): {str(a.tolist())[:200]}"
+        )
     return a
 
 
@@ -227,15 +241,35 @@ def _vector(name: str, label: str, a: np.ndarray) -> np.ndarray:
     return a.reshape(-1)
 
 
-def _check_camera(name: str, K: Any, dist: Any, rot: Any, t: Any) -> tuple[np.ndarray, ...]:
-    """Validate one camera; return float64 `(K (3,3), dist (5,), R (3,3), t (3,))` or raise ValueError."""
+def _check_camera(
+    name: str, K: Any, dist: Any, rot: Any, t: Any, size: tuple[int, int] | None = None
+) -> tuple[np.ndarray, ...]:
+    """Validate one camera; return float64 `(K (3,3), dist (5,), R (3,3), t (3,))` or raise ValueError.
+
+    K must be upper triangular with focal lengths of at least one pixel (a smaller one makes K numerically
+    singular: every point projects onto the principal point) and, given the image ``size``, a principal point
+    within one image size of the image."""
     K = _finite(name, "K", K)
     if K.shape != (3, 3):
         raise ValueError(f"camera {name!r}: K must be a 3x3 matrix, got shape {K.shape}")
     if K[0, 0] <= 0 or K[1, 1] <= 0:
         raise ValueError(f"camera {name!r}: K focal lengths must be positive, got fx={K[0, 0]}, fy={K[1, 1]}")
     if K[1, 0] != 0 or tuple(K[2]) != (0.0, 0.0, 1.0):
-        raise ValueError(f"camera {name!r}: K must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]], got {K.tolist()}")
+        raise ValueError(
+            f"camera {name!r}: K must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]], got {str(K.tolist())[:200]}"
+        )
+    if K[0, 0] < 1.0 or K[1, 1] < 1.0:
+        raise ValueError(
+            f"camera {name!r}: K is (nearly) singular: focal lengths must be positive, at least 1 pixel, got "
+            f"fx={K[0, 0]:.3g}, fy={K[1, 1]:.3g}"
+        )
+    if size is not None:
+        w, h = size
+        if not (-w <= K[0, 2] <= 2 * w and -h <= K[1, 2] <= 2 * h):
+            raise ValueError(
+                f"camera {name!r}: principal point ({K[0, 2]:.6g}, {K[1, 2]:.6g}) lies more than an image size "
+                f"outside the {w}x{h} image"
+            )
 
     d = _vector(name, "dist", _finite(name, "dist", dist))
     if d.size == 4:
@@ -249,6 +283,8 @@ def _check_camera(name: str, K: Any, dist: Any, rot: Any, t: Any) -> tuple[np.nd
         d = d[:5]
     elif d.size != 5:
         raise ValueError(f"camera {name!r}: dist must have 4, 5, 8, 12 or 14 coefficients, got {d.size}")
+    if np.any(np.abs(d) > MAX_DIST):
+        raise ValueError(f"camera {name!r}: dist coefficients beyond ±{MAX_DIST:g} fit no lens: {d.tolist()}")
 
     r = _finite(name, "R/rvec", rot)
     if r.size == 3 and r.ndim <= 2:
@@ -264,6 +300,8 @@ def _check_camera(name: str, K: Any, dist: Any, rot: Any, t: Any) -> tuple[np.nd
     t = _vector(name, "t", _finite(name, "t", t))
     if t.size != 3:
         raise ValueError(f"camera {name!r}: t must have 3 numbers, got {t.size}")
+    if np.any(np.abs(t) > MAX_TRANSLATION_MM):
+        raise ValueError(f"camera {name!r}: t = {t.tolist()} mm puts the camera beyond {MAX_TRANSLATION_MM:g} mm")
     return K, d, r, t
 
 
@@ -354,10 +392,13 @@ def distort_xy(cams: Cameras, x: Float[Array, "*batch C ..."], y: Float[Array, "
 def _max_radius2(cams: Cameras) -> Float[Array, " C"]:
     """Per camera, the squared normalized radius below which a point counts as in the field of view.
 
-    The smaller of (`FOV_MARGIN` x the image corners' radius)^2 and the radius where the radial
-    distortion stops growing with r (`d/dr [r (1 + k1 r^2 + k2 r^4 + k3 r^6)] <= 0`): beyond that fold a
-    strong negative k1 maps far-off points back into the image, a false match. The tangential terms,
-    orders of magnitude smaller, are left out of the fold.
+    The smaller of (`FOV_MARGIN` x the image corners' *undistorted* radius)^2 and the radius where the
+    radial distortion stops growing with r (`d/dr [r (1 + k1 r^2 + k2 r^4 + k3 r^6)] <= 0`): beyond that
+    fold a strong negative k1 maps far-off points back into the image, a false match. The corners' pixel
+    radius through K⁻¹ is a *distorted* radius; on a barrel lens the undistorted one is much larger, so the
+    corners are undistorted first (the radial model inverted on its monotone branch, as
+    `apsojax.render._view_box` does with OpenCV). The tangential terms, orders of magnitude smaller, are
+    left out of the inversion and the fold.
     """
     w, h = cams.image_size
     fx, s, cx, fy, cy = cams.K[:, 0, 0], cams.K[:, 0, 1], cams.K[:, 0, 2], cams.K[:, 1, 1], cams.K[:, 1, 2]
@@ -365,10 +406,25 @@ def _max_radius2(cams: Cameras) -> Float[Array, " C"]:
     v = jnp.array([-0.5, -0.5, h - 0.5, h - 0.5], dtype=jnp.float32)
     y = (v[None] - cy[:, None]) / fy[:, None]
     x = (u[None] - cx[:, None] - s[:, None] * y) / fx[:, None]
-    bound = FOV_MARGIN**2 * jnp.max(x * x + y * y, axis=1)
+    rd = jnp.sqrt(jnp.max(x * x + y * y, axis=1))  # (C,) the corners' distorted normalised radius
+    k1, k2, k3 = cams.dist[:, 0, None], cams.dist[:, 1, None], cams.dist[:, 4, None]
+    # Undistort that radius: the first r (on a grid up to 4 rd, then linear interpolation between the two
+    # samples around it) where g(r) = r (1 + k1 r^2 + k2 r^4 + k3 r^6) reaches rd while g still grows; if g
+    # folds before reaching rd, the fold's radius (the fold caps the bound below anyway).
+    r = (4.0 * rd + 1e-6)[:, None] * jnp.linspace(0.0, 1.0, 1025, dtype=jnp.float32)[None]
+    q = r * r
+    g = r * (1.0 + q * (k1 + q * (k2 + q * k3)))
+    mono = jnp.cumprod((1.0 + q * (3.0 * k1 + q * (5.0 * k2 + q * 7.0 * k3)) > 0).astype(jnp.int32), axis=1) > 0
+    reach = mono & (g >= rd[:, None])
+    found = jnp.any(reach, axis=1)
+    i = jnp.clip(jnp.where(found, jnp.argmax(reach, axis=1), jnp.sum(mono, axis=1)), 1, r.shape[1] - 1)
+    r0, r1 = jnp.take_along_axis(r, (i - 1)[:, None], 1)[:, 0], jnp.take_along_axis(r, i[:, None], 1)[:, 0]
+    g0, g1 = jnp.take_along_axis(g, (i - 1)[:, None], 1)[:, 0], jnp.take_along_axis(g, i[:, None], 1)[:, 0]
+    frac = jnp.where(found, jnp.clip((rd - g0) / jnp.where(g1 > g0, g1 - g0, 1.0), 0.0, 1.0), 1.0)
+    corner = r0 + frac * (r1 - r0)
+    bound = FOV_MARGIN**2 * corner * corner
     # Sample the slope on [0, bound]; the first non-positive sample (if any) caps the radius.
     r2 = bound[:, None] * jnp.linspace(0.0, 1.0, 257, dtype=jnp.float32)[None, 1:]
-    k1, k2, k3 = cams.dist[:, 0, None], cams.dist[:, 1, None], cams.dist[:, 4, None]
     slope = 1.0 + r2 * (3.0 * k1 + r2 * (5.0 * k2 + r2 * 7.0 * k3))
     return jnp.min(jnp.where(slope > 0, bound[:, None], r2), axis=1)
 

@@ -4,7 +4,7 @@
 apsojax demo       [--frames N] [--trials K] [--seed S] [--method M] [--config FILE] [--out DIR]
                                                         track the bundled example walk (default: APSO, 29 frames)
 apsojax track      SEQ --out DIR [--method M] [--trials K] [--seed S] [--config FILE]
-                   [--frames START:STOP] [--init-from-gt FRAME | --init-pose FILE]
+                   [--frames START:STOP] [--init-from-gt FRAME | --init-pose FILE] [--overwrite | --resume]
 apsojax thresholds SEQ --out FILE [--config FILE] [--frames START:STOP]     §6.2 from the ground truth
 apsojax compare    SEQ... [--trials 5] [--methods hpso apso pso] [--config FILE] [--out DIR] [--bootstrap 2000]
                    [--seed S] [--frames START:STOP] [--init-pose FILE]       Tables 3 and 4, bootstrap CIs
@@ -14,9 +14,11 @@ apsojax overlay    RUN --sequence SEQ --out DIR [--trial 0] [--no-mp4]   the est
 
 A run folder (`track`, `demo --out`; format in :mod:`apsojax.results`) holds joints.npy (trials, frames, 15, 3;
 world mm, DATASET.md joint order), poses.npy (trials, frames, 31), records/ (the other TrackResult fields),
-summary.json, summary.csv, config.yaml (`apsojax.config.dump_config`) and body.yaml (the dimensions tracked
-with), each frame appended as it is tracked; a run stopped by an error keeps what it computed, marked
-``"status": "interrupted: ..."``.
+summary.json, summary.csv, config.yaml (`apsojax.config.dump_config`), body.yaml (the dimensions tracked
+with) and initial_pose.npy, each frame appended as it is tracked; a run stopped by an error keeps what it
+computed, marked ``"status": "interrupted: ..."``, and a killed one continues with ``--resume`` (bitwise the
+uninterrupted run). An ``--out`` inside an input folder is refused; one holding another run needs
+``--overwrite`` (which removes that run's files only). Seeds are 0 .. 2³² − 1.
 
 Every command takes ``--config FILE`` where it tracks (see ``apsojax/configs/default.yaml``), ``--debug``
 (show a traceback on error) and ``--progress/--no-progress`` (default: bars when stderr is a terminal).
@@ -101,6 +103,63 @@ def _frame_range(spec: str | None, n_frames: int) -> tuple[int, int]:
     return start, stop
 
 
+_SEED_MAX = 2**32 - 1  # jax.random.key keeps 32 bits of a seed here: larger ones would repeat smaller ones' draws
+_TRIALS_MAX = 10_000
+_BOOTSTRAP_MAX = 1_000_000
+
+
+def _int_arg(lo: int, hi: int | None = None):
+    """An argparse ``type`` for an integer in lo..hi; a bad value is a one-line usage error naming the flag."""
+    span = f"an integer >= {lo}" if hi is None else f"an integer in {lo}..{hi}"
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text, 10)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be {span}, got {text!r}") from None
+        if v < lo or (hi is not None and v > hi):
+            raise argparse.ArgumentTypeError(f"must be {span}, got {text}")
+        return v
+
+    parse.__name__ = "integer"
+    return parse
+
+
+def _fps_arg(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number of frames per second, got {text!r}") from None
+    if not 0 < v <= 10_000:  # NaN and inf fail too
+        raise argparse.ArgumentTypeError(f"must be a frame rate in (0, 10000] per second, got {text}")
+    return v
+
+
+def _check_out(args, out, *inputs, **kw) -> None:
+    """`apsojax.runguard.check_out_dir` (or `check_out_file` with ``file=True``) of ``out`` against the
+    command's inputs: ``inputs``, the --config file, --init-pose, and the body / thresholds files the
+    configuration names (read here, cheaply, so that they are protected too); errors as one-line CLIErrors."""
+    from .config import ConfigError, load_config
+    from .runguard import OutputError, check_out_dir, check_out_file
+
+    files = [*inputs, getattr(args, "config", None), getattr(args, "init_pose", None)]
+    try:
+        cfg = load_config(args.config) if getattr(args, "config", None) else None
+    except ConfigError:
+        cfg = None  # reported with its own message when the command reads it
+    if cfg is not None:
+        files += [cfg.body, cfg.apso.thresholds]
+    as_file = kw.pop("file", False)
+    overwrite = bool(getattr(args, "overwrite", False))
+    try:
+        if as_file:
+            check_out_file(out, files, overwrite, **kw)
+        else:
+            check_out_dir(out, files, overwrite, **kw)
+    except OutputError as e:
+        raise CLIError(str(e), 2) from e
+
+
 def _config(args, **overrides):
     from .config import load_config
 
@@ -130,7 +189,7 @@ def _read_pose(path: str):
         bad = np.flatnonzero(~np.isfinite(pose32))
         if bad.size:
             raise CLIError(f"{p}: DOF {DOF_NAMES[bad[0]]!r} must be a finite number, got {float(pose[bad[0]])}")
-        return pose32
+        return _within_limits(p, pose32)
 
     data = load_yaml(p, CLIError, "initial pose file")  # JSON is read as YAML
     if not isinstance(data, dict):
@@ -148,9 +207,19 @@ def _read_pose(path: str):
             raise CLIError(f"{p}: DOF {k!r} must be a finite number, got {v!r}")
         values[k] = float(v)
     try:
-        return pose_from_dict(values)
+        return _within_limits(p, pose_from_dict(values))
     except KeyError as e:
         raise CLIError(f"{p}: {e.args[0]}") from None
+
+
+def _within_limits(p: Path, pose):
+    from .track import check_pose
+
+    try:
+        check_pose(pose, "initial pose")
+    except ValueError as e:
+        raise CLIError(f"{p}: {e}") from None
+    return pose
 
 
 def _prepare(seq, cfg, *, start: int, init_from_gt: int | None = None, init_pose: str | None = None):
@@ -186,7 +255,7 @@ def _prepare(seq, cfg, *, start: int, init_from_gt: int | None = None, init_pose
     return tracker, tracker.pose_from_ground_truth(seq, frame), f"IK of ground-truth frame {frame}", tracker.dims
 
 
-def _track_frames(tracker, seq, pose0, *, trials, seed, start, stop, progress, on_frame=None):
+def _track_frames(tracker, seq, pose0, *, trials, seed, start, stop, progress, on_frame=None, state=None, first=None):
     """Frames START+1..STOP-1 through `Tracker.run` (all trials batched in one compiled call per frame, sharded
     over the visible devices), each frame handed to ``on_frame(frame, record, seconds)`` as it is done.
     Returns (TrackResult or None, frames done, the exception that stopped it or None)."""
@@ -199,7 +268,16 @@ def _track_frames(tracker, seq, pose0, *, trials, seed, start, stop, progress, o
 
     try:
         result = tracker.run(
-            seq, pose0, trials=trials, seed=seed, start=start, stop=stop, progress=progress, on_frame=count
+            seq,
+            pose0,
+            trials=trials,
+            seed=seed,
+            start=start,
+            stop=stop,
+            progress=progress,
+            on_frame=count,
+            state=state,
+            first=first,
         )
     except (Exception, KeyboardInterrupt) as e:
         return None, len(done), e
@@ -216,7 +294,63 @@ def _summarise(result, seq) -> dict[str, Any]:
     return summarise(result, None if gt is None else np.asarray(gt)[result.frames])
 
 
-def _run_to_dir(args, seq, cfg, tracker, pose0, init_desc, dims, start, stop, out: Path | None):
+def _resume(args, seq, cfg, start: int, stop: int, out: Path):
+    """For ``--resume``: the run folder ``out`` read back and checked against this command; returns the tracker
+    (the run's own body.yaml), its initial pose (initial_pose.npy), how that pose was chosen, and the run."""
+    import json
+
+    import numpy as np
+
+    from .body import BodyDims
+    from .results import read_run, run_status, to_json
+
+    if not (out / "summary.json").is_file():
+        raise CLIError(f"{out}: no run to resume (no summary.json); run the command without --resume", 2)
+    try:
+        run = read_run(out)
+    except (OSError, ValueError, KeyError) as e:
+        raise CLIError(f"{out}: cannot resume, the run folder is not readable: {_one_line(e)}") from e
+    info, status = run.info, run_status(run.info)
+    if status == "complete":
+        raise CLIError(f"{out}: the run is complete; nothing to resume")
+    if status == "running":
+        raise CLIError(f"{out}: the run is still running (pid {info.get('pid')} on {info.get('host')}); stop it first")
+    seq_info = info.get("sequence") or {}
+    want = {
+        "sequence": str(Path(seq.path).resolve()),
+        "method": cfg.method,
+        "start": start,
+        "stop": stop,
+        "trials": args.trials,
+        "seed": args.seed,
+        "config": json.loads(to_json(cfg.to_dict())),
+    }
+    have = {
+        "sequence": seq_info.get("path"),
+        "method": info.get("method"),
+        "start": info.get("start"),
+        "stop": info.get("stop"),
+        "trials": info.get("trials"),
+        "seed": info.get("seed"),
+        "config": info.get("config"),
+    }
+    bad = [k for k in want if want[k] != have[k]]
+    if bad:
+        k = bad[0]
+        what = "the configuration differs" if k == "config" else f"the run has {have[k]!r}, this command {want[k]!r}"
+        raise CLIError(f"{out}: --resume needs the run's own command: {k}: {what}", 2)
+    for name in ("body.yaml", "initial_pose.npy"):
+        if not (out / name).is_file():
+            raise CLIError(f"{out / name}: missing; the run cannot be resumed (start it again without --resume)")
+    dims = BodyDims.from_yaml(out / "body.yaml")
+    pose0 = np.load(out / "initial_pose.npy", allow_pickle=False)
+    if pose0.shape != (31,) or not np.all(np.isfinite(pose0)):
+        raise CLIError(f"{out / 'initial_pose.npy'}: not a finite pose of 31 values; the run cannot be resumed")
+    tracker = cfg.tracker(seq, frame=start, dims=dims)
+    return tracker, pose0, str(info.get("initial_pose", "")), dims, run
+
+
+def _run_to_dir(args, seq, cfg, tracker, pose0, init_desc, dims, start, stop, out: Path | None, resumed=None):
     """Track, appending each frame to the run folder ``out`` (if given) as it comes (`apsojax.results.RunWriter`);
     on failure the folder keeps the frames done, marked interrupted, and a one-line `CLIError` is raised.
     Returns (result, wall seconds)."""
@@ -228,7 +362,16 @@ def _run_to_dir(args, seq, cfg, tracker, pose0, init_desc, dims, start, stop, ou
         sequence = {"name": seq.name, "path": str(Path(seq.path).resolve()), "frames": seq.n_frames}
         meta = {"method": cfg.method, "sequence": {**sequence, "ground_truth": seq.ground_truth is not None}}
         meta.update(start=start, stop=stop, trials=args.trials, seed=args.seed, initial_pose=init_desc)
-        writer = RunWriter(out, n, ground_truth=seq.ground_truth, meta=meta, config=cfg, body=dims)
+        if resumed is None:
+            writer = RunWriter(
+                out, n, ground_truth=seq.ground_truth, meta=meta, config=cfg, body=dims, initial_pose=pose0
+            )
+        else:
+            writer = RunWriter.reopen(out, ground_truth=seq.ground_truth)
+    state = first = None
+    if resumed is not None:
+        state = tracker.resume_state(resumed.result, pose0, args.trials, args.seed)
+        first = start + 1 + len(resumed.result.frames)
     t0 = time.perf_counter()
     append = None if writer is None else writer.append
     res, done, exc = _track_frames(
@@ -241,6 +384,8 @@ def _run_to_dir(args, seq, cfg, tracker, pose0, init_desc, dims, start, stop, ou
         stop=stop,
         progress=_progress(args),
         on_frame=append,
+        state=state,
+        first=first,
     )
     wall = time.perf_counter() - t0
     reason = None if exc is None else stop_reason(exc)
@@ -290,6 +435,8 @@ def cmd_demo(args) -> int:
     from .sequence import load_sequence
 
     t_all = time.perf_counter()
+    if args.out:
+        _check_out(args, args.out, EXAMPLE)
     seq = load_sequence(EXAMPLE)
     if not 1 <= args.frames <= seq.n_frames - 1:
         raise CLIError(f"--frames must be 1..{seq.n_frames - 1} (frames tracked after frame 0), got {args.frames}", 2)
@@ -321,14 +468,21 @@ def cmd_track(args) -> int:
 
     if args.trials < 1:
         raise CLIError(f"--trials must be >= 1, got {args.trials}", 2)
+    _check_out(args, args.out, args.sequence, resume=bool(getattr(args, "resume", False)))
     seq = load_sequence(args.sequence)
     cfg = _config(args, **{"tracker.method": args.method})
     start, stop = _frame_range(args.frames, seq.n_frames)
-    tracker, pose0, init, dims = _prepare(
-        seq, cfg, start=start, init_from_gt=args.init_from_gt, init_pose=args.init_pose
-    )
+    seq.check_frames(start, stop)
     out = Path(args.out)
-    _, wall = _run_to_dir(args, seq, cfg, tracker, pose0, init, dims, start, stop, out)
+    resumed = None
+    if getattr(args, "resume", False):
+        tracker, pose0, init, dims, resumed = _resume(args, seq, cfg, start, stop, out)
+        print(f"Resuming {out}: {len(resumed.result.frames)} of {stop - start - 1} frames done", flush=True)
+    else:
+        tracker, pose0, init, dims = _prepare(
+            seq, cfg, start=start, init_from_gt=args.init_from_gt, init_pose=args.init_pose
+        )
+    _, wall = _run_to_dir(args, seq, cfg, tracker, pose0, init, dims, start, stop, out, resumed)
     print(_run_table(read_run(out).summary))
     print(
         f"\n{cfg.method.upper()} on {seq.name}: frames {start + 1}..{stop - 1}, {args.trials} trial(s) in "
@@ -341,6 +495,7 @@ def cmd_thresholds(args) -> int:
     from .adaptive import derive_thresholds
     from .sequence import load_sequence
 
+    _check_out(args, args.out, args.sequence, file=True)
     seq = load_sequence(args.sequence)
     if seq.ground_truth is None:
         raise CLIError(
@@ -348,6 +503,7 @@ def cmd_thresholds(args) -> int:
             "are derived from the ground-truth poses (§6.2)"
         )
     start, stop = (0, seq.n_frames) if args.frames is None else _frame_range(args.frames, seq.n_frames)
+    seq.check_frames(start, stop)
     cfg = _config(args, **{"tracker.method": "apso"})  # thresholds are for the 12-step hierarchy
     tracker = cfg.tracker(seq, frame=start)
     th = derive_thresholds(tracker, seq, frames=range(start, stop), progress=_progress(args))
@@ -375,8 +531,14 @@ def cmd_compare(args) -> int:
     if args.bootstrap < 0:
         raise CLIError(f"--bootstrap must be >= 0, got {args.bootstrap}", 2)
     methods = list(dict.fromkeys(args.methods))
+    if args.out:
+        from .runguard import COMPARE_FILES
+
+        _check_out(args, args.out, *args.sequences, writes=COMPARE_FILES, what="compare report")
     base = _config(args)
     seqs = [load_sequence(p) for p in args.sequences]  # every folder checked before the first long run
+    for seq in seqs:
+        seq.check_frames(*_frame_range(args.frames, seq.n_frames))
     rows, cis = [], []
     t_all = time.perf_counter()
     for seq in seqs:
@@ -486,6 +648,7 @@ def cmd_render(args) -> int:
     bvh = Path(args.bvh)
     if not bvh.is_file():
         raise CLIError(f"{bvh}: BVH file not found")
+    _check_out(args, args.out, bvh, writes=(), what="sequence")
     kw = dict(
         fps=args.fps,
         start=args.start,
@@ -501,6 +664,7 @@ def cmd_render(args) -> int:
 
 
 def cmd_overlay(args) -> int:
+    from .runguard import check_run_for_overlay
     from .sequence import load_sequence
     from .viz import overlay_run
 
@@ -509,7 +673,10 @@ def cmd_overlay(args) -> int:
         raise CLIError(f"{run}: run folder not found (make one with `apsojax track SEQ --out DIR`)")
     if not (run / "summary.json").is_file():
         raise CLIError(f"{run}: not a run folder of `apsojax track` (no summary.json)")
+    _check_out(args, args.out, run, args.sequence, writes=("overlay.mp4",), what="overlay", patterns=("frame_*.png",))
     seq = load_sequence(args.sequence)
+    res = check_run_for_overlay(run, seq, args.trial)
+    seq.check_frames(int(res.frames.min()), int(res.frames.max()) + 1)
     t0 = time.perf_counter()
     written = overlay_run(run, seq, Path(args.out), trial=args.trial, mp4=not args.no_mp4)
     n = len(written) if written is not None else 0
@@ -517,6 +684,29 @@ def cmd_overlay(args) -> int:
         f"Overlays of {run} (trial {args.trial}) on {seq.name}: {n} files written to {args.out} in "
         f"{_fmt_s(time.perf_counter() - t0)}"
     )
+    return 0
+
+
+def cmd_import(args) -> int:
+    from .capture import import_capture
+
+    t0 = time.perf_counter()
+    res = import_capture(
+        args.videos,
+        args.calibration,
+        args.out,
+        scale=args.scale,
+        frames=args.frames,
+        cameras=args.cameras,
+        progress=_progress(args),
+        fit=args.fit,
+        up=args.up,
+        fps=args.fps,
+        background_frames=args.background_frames,
+        inpaint=args.inpaint,
+    )
+    print(res.report())
+    print(f"Imported {res.sequence!r} in {_fmt_s(time.perf_counter() - t0)}")
     return 0
 
 
@@ -565,12 +755,15 @@ def build_parser() -> argparse.ArgumentParser:
         "print the error, overlap, evaluations and time per frame.",
     )
     d.add_argument(
-        "--frames", type=int, default=29, metavar="N", help="frames to track after frame 0 (default: 29, all)"
+        "--frames", type=_int_arg(1), default=29, metavar="N", help="frames to track after frame 0 (default: 29, all)"
     )
-    d.add_argument("--trials", type=int, default=1, metavar="K", help="trials, batched (default: 1)")
-    d.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    d.add_argument(
+        "--trials", type=_int_arg(1, _TRIALS_MAX), default=1, metavar="K", help="trials, batched (default: 1)"
+    )
+    d.add_argument("--seed", type=_int_arg(0, _SEED_MAX), default=0, help="random seed, 0..2**32-1 (default: 0)")
     d.add_argument("--method", choices=methods, default="apso", help="default: apso")
     d.add_argument("--out", metavar="DIR", help="also write the run folder (as `track`)")
+    d.add_argument("--overwrite", action="store_true", help="replace the run already in --out")
     d.set_defaults(func=cmd_demo)
 
     t = sub.add_parser(
@@ -584,8 +777,27 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("sequence", metavar="SEQ", help="sequence folder")
     t.add_argument("--out", required=True, metavar="DIR", help="run folder to write")
     t.add_argument("--method", choices=methods, default=None, help="default: the config's tracker.method (apso)")
-    t.add_argument("--trials", type=int, default=1, metavar="K", help="independent trials, batched (default: 1)")
-    t.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (default: 0)")
+    t.add_argument(
+        "--trials",
+        type=_int_arg(1, _TRIALS_MAX),
+        default=1,
+        metavar="K",
+        help="independent trials, batched (default: 1)",
+    )
+    t.add_argument(
+        "--seed", type=_int_arg(0, _SEED_MAX), default=0, metavar="S", help="random seed, 0..2**32-1 (default: 0)"
+    )
+    t.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace the run already in --out (its files are removed first; never an input, nor a running run)",
+    )
+    t.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the run in --out that was killed or interrupted, from its last complete frame (the same "
+        "command otherwise); the result is bitwise the uninterrupted run's",
+    )
     t.add_argument(
         "--frames",
         metavar="START:STOP",
@@ -594,7 +806,7 @@ def build_parser() -> argparse.ArgumentParser:
     g = t.add_mutually_exclusive_group()
     g.add_argument(
         "--init-from-gt",
-        type=int,
+        type=_int_arg(0),
         metavar="FRAME",
         help="initial pose: IK of this frame's ground truth (default: START's, when the sequence has ground truth)",
     )
@@ -615,6 +827,7 @@ def build_parser() -> argparse.ArgumentParser:
     h.add_argument("sequence", metavar="SEQ", help="sequence folder with ground truth")
     h.add_argument("--out", required=True, metavar="FILE", help="thresholds YAML to write")
     h.add_argument("--frames", metavar="START:STOP", help="ground-truth frames to use (default: all)")
+    h.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
     h.set_defaults(func=cmd_thresholds)
 
     c = sub.add_parser(
@@ -626,15 +839,28 @@ def build_parser() -> argparse.ArgumentParser:
         "bootstrap CI of the APSO − HPSO differences.",
     )
     c.add_argument("sequences", nargs="+", metavar="SEQ", help="sequence folders")
-    c.add_argument("--trials", type=int, default=5, metavar="K", help="trials per method, batched (default: 5)")
+    c.add_argument(
+        "--trials",
+        type=_int_arg(1, _TRIALS_MAX),
+        default=5,
+        metavar="K",
+        help="trials per method, batched (default: 5)",
+    )
     c.add_argument("--methods", nargs="+", choices=methods, default=["hpso", "apso"], help="default: hpso apso")
-    c.add_argument("--seed", type=int, default=0, help="seed of the trials and of the bootstrap (default: 0)")
+    c.add_argument(
+        "--seed", type=_int_arg(0, _SEED_MAX), default=0, help="seed of the trials and of the bootstrap (default: 0)"
+    )
     c.add_argument("--frames", metavar="START:STOP", help="frames of every sequence (default: all)")
     c.add_argument("--init-pose", metavar="FILE", help="initial pose for sequences without ground truth")
     c.add_argument(
-        "--bootstrap", type=int, default=2000, metavar="N", help="bootstrap resamples (default: 2000; 0: none)"
+        "--bootstrap",
+        type=_int_arg(0, _BOOTSTRAP_MAX),
+        default=2000,
+        metavar="N",
+        help="bootstrap resamples (default: 2000; 0: none)",
     )
     c.add_argument("--out", metavar="DIR", help="write compare.json and compare.md here")
+    c.add_argument("--overwrite", action="store_true", help="replace compare.json and compare.md already in --out")
     c.set_defaults(func=cmd_compare)
 
     r = sub.add_parser(
@@ -646,12 +872,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r.add_argument("bvh", metavar="BVH", help="BVH file (e.g. apsojax/data/cmu/02_01.bvh)")
     r.add_argument("--out", required=True, metavar="SEQ", help="sequence folder to create")
-    r.add_argument("--fps", type=float, default=30.0, help="frame rate of the sequence (default: 30)")
-    r.add_argument("--start", type=int, default=1, help="first BVH frame (default: 1)")
-    r.add_argument("--stop", type=int, default=None, help="BVH frame to stop before (default: the end)")
-    r.add_argument("--max-frames", type=int, default=None, metavar="N", help="keep at most N frames")
+    r.add_argument("--fps", type=_fps_arg, default=30.0, help="frame rate of the sequence (default: 30)")
+    r.add_argument("--start", type=_int_arg(0), default=1, help="first BVH frame (default: 1)")
+    r.add_argument("--stop", type=_int_arg(1), default=None, help="BVH frame to stop before (default: the end)")
+    r.add_argument("--max-frames", type=_int_arg(1), default=None, metavar="N", help="keep at most N frames")
     r.add_argument(
-        "--seed", type=int, default=0, help="seed of the render body, camera jitter, backgrounds and noise (default: 0)"
+        "--seed",
+        type=_int_arg(0, _SEED_MAX),
+        default=0,
+        help="seed of the render body, camera jitter, backgrounds and noise (default: 0)",
     )
     r.set_defaults(func=cmd_render)
 
@@ -665,9 +894,63 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("run", metavar="RUN", help="run folder written by `apsojax track`")
     o.add_argument("--sequence", required=True, metavar="SEQ", help="the sequence folder the run tracked")
     o.add_argument("--out", required=True, metavar="DIR", help="folder for the overlays")
-    o.add_argument("--trial", type=int, default=0, help="which trial of the run to draw (default: 0)")
+    o.add_argument("--trial", type=_int_arg(0), default=0, help="which trial of the run to draw (default: 0)")
+    o.add_argument("--overwrite", action="store_true", help="replace the overlays already in --out")
     o.add_argument("--no-mp4", action="store_true", help="write only the PNG frames")
     o.set_defaults(func=cmd_overlay)
+
+    im = sub.add_parser(
+        "import",
+        parents=[common],
+        help="import a real capture (videos + calibration) as a sequence folder",
+        description="Import one video (or image folder) per camera and their calibration as a sequence folder "
+        "(DATASET.md): grey PNG frames at the calibrated size times --scale (K scaled with them), calibration.yaml "
+        "in mm, a median background per camera (no plate needed) and capture/report.yaml; prints the per-camera "
+        "report. See apsojax.capture.",
+    )
+    im.add_argument("--videos", required=True, metavar="DIR", help="folder with one video or image folder per camera")
+    im.add_argument(
+        "--calibration",
+        required=True,
+        metavar="FILE",
+        help="Pose2Sim/anipose .toml, EasyMocap intri.yml/extri.yml (or their folder), Qualisys .qca.txt, "
+        "calibration.yaml or OpenCV FileStorage",
+    )
+    im.add_argument("--out", required=True, metavar="SEQ", help="sequence folder to create (new or empty)")
+    im.add_argument("--scale", type=float, default=1.0, metavar="S", help="image scale, K scaled too (default: 1)")
+    im.add_argument("--frames", metavar="A:B", help="import frames A..B-1 (default: all)")
+    im.add_argument(
+        "--cameras",
+        nargs="+",
+        metavar="CAM[=CALIB]",
+        help="the sources to import, in this order, optionally paired with their calibration names "
+        "(default: all, matched by name: cam01.mp4 <-> int_cam01_img)",
+    )
+    im.add_argument(
+        "--fit",
+        choices=("auto", "letterbox", "stretch", "crop"),
+        default="auto",
+        help="how a video whose size differs from the calibrated one was made from it (default: auto: same "
+        "aspect resized, letterbox bands cut, else an error)",
+    )
+    im.add_argument("--fps", type=_fps_arg, default=None, help="frame rate (default: the videos'; needed for images)")
+    im.add_argument(
+        "--up", type=float, nargs=3, metavar=("X", "Y", "Z"), help="world up (default: from the cameras' image-up)"
+    )
+    im.add_argument(
+        "--background-frames",
+        type=_int_arg(1, 10_000),
+        default=50,
+        metavar="N",
+        help="frames per camera, spread over the capture, for the median background (default: 50)",
+    )
+    im.add_argument(
+        "--inpaint",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="inpaint the background where the median shows the person (default: yes)",
+    )
+    im.set_defaults(func=cmd_import)
     return p
 
 

@@ -128,6 +128,10 @@ SECTION_TYPES: dict[str, type] = {
 # ------------------------------------------------------------------------------------------------------ schema
 
 
+_INT_MAX = 2**31 - 1  # every integer setting is an int32 on the device or a count far below this
+_FLOAT32_MAX = 3.4028234663852886e38
+
+
 @dataclasses.dataclass(frozen=True)
 class _Key:
     kind: str  # "choice" | "int" | "float" | "bool" | "path"
@@ -193,6 +197,8 @@ class _Key:
             if isinstance(value, bool) or not isinstance(value, int):
                 raise bad
             x: Any = int(value)
+            if abs(x) > _INT_MAX:
+                raise ValueError(f"must be {self.allowed()} (and at most {_INT_MAX:,}), got {value!r:.80}")
         else:
             if value is None and self.allow_inf:
                 return math.inf
@@ -203,9 +209,14 @@ class _Key:
                     raise bad from None
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise bad
-            x = float(value)
+            try:
+                x = float(value)
+            except OverflowError:  # an int beyond float64
+                raise bad from None
             if math.isnan(x) or (math.isinf(x) and not (self.allow_inf and x > 0)):
                 raise bad
+            if math.isfinite(x) and abs(x) > _FLOAT32_MAX:  # would be inf on the device
+                raise ValueError(f"must be {self.allowed()} (and within float32, |x| <= 3.4e38), got {value!r:.80}")
         if self.lo is not None and (x < self.lo or (self.lo_open and x == self.lo)):
             raise bad
         if self.hi is not None and x > self.hi:
@@ -303,6 +314,13 @@ class RunConfig:
         mapping from configuration to parameters); ``thresholds`` overrides APSO's τ0/τ1."""
         if self.method == "apso" and thresholds is None:
             thresholds = self.thresholds()
+            if len(thresholds.tau0) != n_steps:
+                where = self.apso.thresholds or "the bundled thresholds"
+                raise ConfigError(
+                    f"{where}: APSO thresholds for {len(thresholds.tau0)} steps, but the hierarchy has {n_steps} "
+                    f"(apso.thresholds{' in ' + self.source if self.source else ''}); derive them with "
+                    "`apsojax thresholds SEQ`"
+                )
         return TrackerParams.create(
             thresholds if self.method == "apso" else None,
             n_steps,

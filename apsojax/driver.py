@@ -236,6 +236,9 @@ class Tracker:
     def init(self, pose0, n_trials: int = 1, seed: int = 0, *, key=None) -> TrackState:
         """Batched initial state: ``n_trials`` trials from the same pose; trial i's key is
         ``fold_in(key, i)`` with ``key = jax.random.key(seed)`` unless given."""
+        from .track import check_pose
+
+        check_pose(pose0)  # here, on the host, so the error is not wrapped in a vmap traceback
         level = 0 if self.config.method == "apso" else adaptive.TOP_LEVEL
         key = jax.random.key(seed) if key is None else key
         keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(n_trials))

@@ -55,9 +55,10 @@ class FitnessConfig:
 
     silhouette: Literal["symmetric", "paper"] = "symmetric"
     sampler: Literal["2d", "3d"] = "2d"
-    surface_points: int = dataclasses.field(default=1000, metadata={"ge": len(SEGMENT_NAMES)})  # one per cone
-    edge_points: int = dataclasses.field(default=1000, metadata={"ge": 1})
-    coverage_points: int = dataclasses.field(default=128, metadata={"ge": 1})
+    # at least one sample per cone
+    surface_points: int = dataclasses.field(default=1000, metadata={"ge": len(SEGMENT_NAMES), "le": 100_000})
+    edge_points: int = dataclasses.field(default=1000, metadata={"ge": 1, "le": 100_000})
+    coverage_points: int = dataclasses.field(default=128, metadata={"ge": 1, "le": 100_000})
 
     def __post_init__(self):
         if self.silhouette not in ("symmetric", "paper"):
@@ -396,7 +397,7 @@ def partial_swarm_fitness(model, cams, obs, poses, fixed: FixedPart, config: Fit
 
     def one(p):
         t = partial_terms(model, cams, obs, p, fixed, config)
-        return t.edge + t.silhouette
+        return _finite_fitness(p, t.edge + t.silhouette)
 
     return _over_swarm(one, poses)
 
@@ -436,9 +437,19 @@ def coverage(model: Model, cams: Cameras, obs: Observations, pose, seg_mask) -> 
 
 
 def fitness_one(model, cams, obs, pose, seg_weights=None, config: FitnessConfig = FitnessConfig(), covered_fixed=None):
-    """``edge + silhouette`` of one pose (lower is better)."""
+    """``edge + silhouette`` of one pose (lower is better); `WORST_FITNESS` for a pose with a NaN or infinite
+    component (or one whose fitness is not finite), so a search never prefers it."""
     t = terms(model, cams, obs, pose, seg_weights, config, covered_fixed)
-    return t.edge + t.silhouette
+    return _finite_fitness(pose, t.edge + t.silhouette)
+
+
+WORST_FITNESS = 2.0
+"""The largest fitness (edge and silhouette terms are each at most 1): what a non-finite pose scores."""
+
+
+def _finite_fitness(pose, f):
+    ok = jnp.all(jnp.isfinite(pose)) & jnp.isfinite(f)
+    return jnp.where(ok, f, jnp.float32(WORST_FITNESS))
 
 
 def swarm_fitness(

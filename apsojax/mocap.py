@@ -25,6 +25,8 @@ from typing import Sequence
 
 import numpy as np
 
+from .joints import JOINT_NAMES
+
 __all__ = [
     "BVHError",
     "BVH",
@@ -37,25 +39,6 @@ __all__ = [
     "JOINT_NAMES",
     "CMU_UNIT_MM",
 ]
-
-#: The 15 joints of DATASET.md / HumanEva, in order.
-JOINT_NAMES: tuple[str, ...] = (
-    "pelvis",
-    "thorax",
-    "head",
-    "lshoulder",
-    "lelbow",
-    "lwrist",
-    "rshoulder",
-    "relbow",
-    "rwrist",
-    "lhip",
-    "lknee",
-    "lankle",
-    "rhip",
-    "rknee",
-    "rankle",
-)
 
 #: Millimetres per CMU length unit (0.056444 m).
 CMU_UNIT_MM = 56.444
@@ -583,7 +566,15 @@ def load_clip(
     idx = np.arange(bvh.n_frames)[slice(start, stop)]
     if idx.size == 0:
         raise BVHError(f"{bvh.path}: no frames in [{start}:{stop}] (the file has {bvh.n_frames})")
-    j = joints15(bvh, idx)
+    with np.errstate(over="ignore", invalid="ignore"):  # judged below, by value
+        j = joints15(bvh, idx)
+    bad = ~np.isfinite(j) | (np.abs(j) > 1.0e7)
+    if bad.any():
+        f = int(np.flatnonzero(bad.any(axis=(1, 2)))[0])
+        raise BVHError(
+            f"{bvh.path}: frame {int(idx[f])}: joint positions not finite or beyond ±1e7 mm (10 km) once scaled "
+            "to mm; are the offsets or root positions in some other unit?"
+        )
     if fps is None:
         return j, bvh.fps
     return resample(j, bvh.fps, fps).astype(np.float32), float(fps)

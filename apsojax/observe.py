@@ -87,31 +87,36 @@ class ObserveConfig:
     - `edge_dilation`: edges are kept only within this distance of the silhouette.
     - `edge_blur`: Gaussian sigma that smooths the edge map (so the edge term has a basin, not a needle).
     - `silhouette_blur`: Gaussian sigma of the silhouette map (0: the binary mask itself).
+
+    **Check** (`silhouettes`): a view whose silhouette is empty, or covers more than `max_foreground_fraction`
+    of its image, is refused (`apsojax.sequence.SilhouetteError`, naming the file, camera and frame).
     """
 
-    # metadata: the bounds apsojax.config checks ("ge"/"gt" lower, "le" upper)
+    # metadata: the bounds apsojax.config checks ("ge"/"gt" lower, "le" upper; upper bounds on sizes and
+    # iterations keep a hostile configuration from allocating or looping without end)
     correct_exposure: bool = True
-    exposure_stride: int = field(default=6, metadata={"ge": 1})
-    exposure_iterations: int = field(default=4, metadata={"ge": 1})
+    exposure_stride: int = field(default=6, metadata={"ge": 1, "le": 1000})
+    exposure_iterations: int = field(default=4, metadata={"ge": 1, "le": 100})
     max_gain: float = field(default=2.0, metadata={"ge": 1.0})
     diff_threshold: float = field(default=18.0, metadata={"ge": 0})
     diff_sigmas: float = field(default=6.0, metadata={"ge": 0})
     contrast_fraction: float = field(default=0.4, metadata={"ge": 0, "le": 1})
-    contrast_radius: int = field(default=2, metadata={"ge": 0})
+    contrast_radius: int = field(default=2, metadata={"ge": 0, "le": 100})
     shadow_lo: float = field(default=0.3, metadata={"gt": 0, "le": 1})
     shadow_hi: float = field(default=0.95, metadata={"gt": 0, "le": 1})
-    shadow_window: int = field(default=5, metadata={"ge": 0})
+    shadow_window: int = field(default=5, metadata={"ge": 0, "le": 101})
     shadow_residual_sigmas: float = field(default=3.0, metadata={"ge": 0})
     shadow_residual_min: float = field(default=3.0, metadata={"ge": 0})
     shadow_min_plate: float = field(default=8.0, metadata={"ge": 0})
-    open_size: int = field(default=3, metadata={"ge": 0})
-    close_size: int = field(default=1, metadata={"ge": 0})
+    open_size: int = field(default=3, metadata={"ge": 0, "le": 101})
+    close_size: int = field(default=1, metadata={"ge": 0, "le": 101})
     max_hole_area: int = field(default=40, metadata={"ge": 0})
     min_component_area: int = field(default=100, metadata={"ge": 0})
     edge_threshold: float = field(default=40.0, metadata={"ge": 0})
-    edge_dilation: int = field(default=5, metadata={"ge": 0})
-    edge_blur: float = field(default=1.5, metadata={"ge": 0})
-    silhouette_blur: float = field(default=1.0, metadata={"ge": 0})
+    edge_dilation: int = field(default=5, metadata={"ge": 0, "le": 100})
+    edge_blur: float = field(default=1.5, metadata={"ge": 0, "le": 100})
+    silhouette_blur: float = field(default=1.0, metadata={"ge": 0, "le": 100})
+    max_foreground_fraction: float = field(default=0.5, metadata={"gt": 0, "le": 1})
 
 
 class Observation(NamedTuple):
@@ -148,6 +153,17 @@ def _binarize(mask: np.ndarray) -> np.ndarray:
     return np.where(mask > level, 255, 0).astype(np.uint8)
 
 
+def _median(a: np.ndarray) -> float:
+    """`np.median` of a 1-D float array, bit for bit (the middle element, or the mean of the middle two), without
+    its overhead: one partition at the middle."""
+    n = a.size
+    h = n // 2
+    part = np.partition(a, h)
+    if n % 2:
+        return float(part[h])
+    return float((np.max(part[:h]) + part[h]) / 2.0)  # the largest of the lower half is the (h - 1)-th
+
+
 def _exposure_fit(image: np.ndarray, plate: np.ndarray, config: ObserveConfig) -> tuple[float, float, float]:
     """Robust fit of `image ≈ gain * plate + offset`; returns (gain, offset, noise sigma).
 
@@ -156,80 +172,105 @@ def _exposure_fit(image: np.ndarray, plate: np.ndarray, config: ObserveConfig) -
     breakdown point of 50 %), then alternate: residuals -> robust scale (MAD) -> least squares on the pixels
     whose residual is within 3 scales. Saturated pixels (0 or 255 in the frame) are excluded, since clipping
     breaks the affine model. The noise sigma that comes out (MAD of the inliers' residuals) sets the
-    foreground threshold and the shadow test's tolerance.
+    foreground threshold and the shadow test's tolerance. The arithmetic is that of `np.median`, `np.var` and
+    `np.mean` on the same arrays in the same order, so the fit is bit for bit what they give, with less
+    overhead (each mean and |residual| computed once, reductions called directly, and no more rounds once the
+    fit stops changing).
     """
     s = max(int(config.exposure_stride), 1)
     x = plate[::s, ::s].astype(np.float64).ravel()
     y = image[::s, ::s].astype(np.float64).ravel()
     unclipped = (y > 0) & (y < 255)
-    x, y = x[unclipped], y[unclipped]
+    # (2, N): its rows are contiguous, so each reduction below is numpy's on x or y alone, bit for bit
+    xy = np.stack([x, y]).compress(unclipped, axis=1)
+    x, y = xy
     if x.size < 16:
         return 1.0, 0.0, 1.0
     gain, offset = 1.0, 0.0
     if config.correct_exposure:
-        offset = float(np.median(y - x))
+        offset = _median(y - x)
     r = y - (gain * x + offset)
-    sigma = 1.4826 * float(np.median(np.abs(r - np.median(r))))
     if not config.correct_exposure:
-        return gain, offset, max(sigma, 0.5)
+        return gain, offset, max(1.4826 * _median(np.abs(r - _median(r))), 0.5)
+    # NOTE: here the median of r is exactly 0 (x, y are integers and the offset is their differences' median, a
+    # multiple of 1/2, so r is exact and shifts the differences by their median): its MAD is the median of |r|.
+    abs_r = np.abs(r)
+    sigma = 1.4826 * _median(abs_r)
+    state = (gain, offset, sigma)
     for _ in range(max(int(config.exposure_iterations), 1)):
-        inlier = np.abs(r) <= 3.0 * max(sigma, 0.5)
-        xi, yi = x[inlier], y[inlier]
-        if xi.size < 16:
+        inlier = abs_r <= 3.0 * max(sigma, 0.5)
+        xi, yi = xy.compress(inlier, axis=1)
+        n = xi.size
+        if n < 16:
             break
-        var_x = float(np.var(xi))
+        mx, my = np.add.reduce(xi) / n, np.add.reduce(yi) / n  # xi.mean(), yi.mean()
+        dx = xi - mx
+        var_x = float(np.add.reduce(dx * dx) / n)  # np.var(xi)
         if var_x < 1e-6:  # textureless plate: only the offset is observable
-            gain, offset = 1.0, float(np.median(yi - xi))
+            gain, offset = 1.0, _median(yi - xi)
         else:
-            gain = float(np.mean((xi - xi.mean()) * (yi - yi.mean()))) / var_x
-            offset = float(yi.mean() - gain * xi.mean())
+            gain = float(np.add.reduce(dx * (yi - my)) / n) / var_x
+            offset = float(my - gain * mx)
         if not (1.0 / config.max_gain <= gain <= config.max_gain) or not np.isfinite(offset):
-            gain, offset = 1.0, float(np.median(y - x))
+            gain, offset = 1.0, _median(y - x)
         r = y - (gain * x + offset)
-        ri = r[np.abs(r) <= 3.0 * max(sigma, 0.5)]
-        sigma = 1.4826 * float(np.median(np.abs(ri))) if ri.size else sigma
+        abs_r = np.abs(r)
+        ri = abs_r[abs_r <= 3.0 * max(sigma, 0.5)]
+        sigma = 1.4826 * _median(ri) if ri.size else sigma
+        if (gain, offset, sigma) == state:  # a fixed point: every further round repeats this one, bit for bit
+            break
+        state = (gain, offset, sigma)
     return gain, offset, max(sigma, 0.5)
 
 
+def _components(binary: np.ndarray, connectivity: int) -> tuple[int, np.ndarray]:
+    """OpenCV's labelling (labels only: its per-component statistics cost several times the labelling), with
+    16-bit labels where they cannot overflow (a w x h image has at most w h / 2 + 1 labels), for `_per_label`."""
+    ltype = cv2.CV_16U if binary.size < 131_000 else cv2.CV_32S
+    return cv2.connectedComponents(binary, connectivity=connectivity, ltype=ltype)
+
+
+def _per_label(labels: np.ndarray, table: np.ndarray) -> np.ndarray:
+    """`table[labels]` for a uint8 `table` of one value per label (a 16-bit table look-up for 16-bit labels)."""
+    if labels.dtype != np.uint16:
+        return table[labels]
+    full = np.zeros(65536, np.uint8)
+    full[: table.size] = table
+    return cv2.LUT(labels, full)
+
+
 def _fill_small_holes(mask: np.ndarray, max_area: int) -> np.ndarray:
+    """Background components of a 0 / 255 mask (4-connected) smaller than `max_area` that do not touch its
+    border, set to 255."""
     if max_area <= 0:
         return mask
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(np.where(mask > 0, 0, 255).astype(np.uint8), connectivity=4)
+    n, labels = _components(cv2.bitwise_not(mask), 4)
     if n <= 1:
         return mask
-    h, w = mask.shape
-    x, y, bw, bh, area = stats[:, 0], stats[:, 1], stats[:, 2], stats[:, 3], stats[:, 4]
-    touches_border = (x == 0) | (y == 0) | (x + bw == w) | (y + bh == h)
-    small = (area < max_area) & ~touches_border
-    small[0] = False  # label 0 is the foreground itself here
+    inside = np.ones(n, bool)
+    inside[0] = False  # label 0 is the foreground itself here
+    for edge in (labels[0], labels[-1], labels[:, 0], labels[:, -1]):
+        inside[edge] = False
+    if not inside.any():
+        return mask
+    small = (np.bincount(labels.ravel(), minlength=n) < max_area) & inside
     if not small.any():
         return mask
-    out = mask.copy()
-    out[small[labels]] = 255
-    return out
+    return cv2.bitwise_or(mask, _per_label(labels, np.where(small, 255, 0).astype(np.uint8)))
 
 
 def _keep_large_components(mask: np.ndarray, min_area: int) -> np.ndarray:
+    """The 8-connected components of a 0 / 255 mask of at least `min_area` pixels."""
     if min_area <= 1:
         return mask
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    n, labels = _components(mask, 8)
     if n <= 1:
         return mask
-    keep = stats[:, cv2.CC_STAT_AREA] >= min_area
-    keep[0] = False
-    return np.where(keep[labels], 255, 0).astype(np.uint8)
-
-
-def _bounding_box(mask: np.ndarray, margin: int) -> tuple[slice, slice] | None:
-    """Slices of the bounding box of a mask's nonzero pixels grown by `margin` (clipped); None if empty."""
-    x, y, w, h = cv2.boundingRect(mask.view(np.uint8) if mask.dtype == bool else mask)
-    if w == 0 or h == 0:
-        return None
-    rows, cols = mask.shape
-    return (
-        slice(max(y - margin, 0), min(y + h + margin, rows)),
-        slice(max(x - margin, 0), min(x + w + margin, cols)),
-    )
+    if n == 2:  # one component: the mask itself, or nothing
+        return mask if cv2.countNonZero(mask) >= min_area else np.zeros_like(mask)
+    keep = np.where(np.bincount(labels.ravel(), minlength=n) >= min_area, 255, 0).astype(np.uint8)
+    keep[0] = 0
+    return _per_label(labels, keep)
 
 
 def _shadow(frame0: np.ndarray, plate0: np.ndarray, sigma: float, config: ObserveConfig) -> np.ndarray:
@@ -279,33 +320,102 @@ def silhouette_from_background(
     least `contrast_fraction` of the nearby largest difference; (3) a candidate is a cast shadow (background)
     when, over a `shadow_window` window, the offset-free frame is the offset-free plate times one factor in
     [`shadow_lo`, `shadow_hi`], to within the noise; (4) opening, closing, small holes filled, small
-    components dropped. Steps 3-4 run on the bounding box of the candidates only.
+    components dropped. Only the difference (or an 8-bit bound of it) sees the whole image; the rest runs on the
+    bounding box of the candidates, grown by each filter's reach (the same mask as on the whole image).
     """
     image = _as_grey(image, "image")
     plate = _as_grey(background, "background")
     if image.shape != plate.shape:
         raise ValueError(f"image {image.shape} and background {plate.shape} differ in size.")
+    return _subtract(image, plate, config)[0]
+
+
+def _box_of(mask: np.ndarray, within: tuple[slice, slice] | None = None) -> tuple[slice, slice] | None:
+    """Tight bounding box of the nonzero pixels of `mask[within]`, in `mask`'s coordinates; None if empty (any
+    dtype; a pixel of a multi-channel image is nonzero when one of its channels is)."""
+    y0, x0 = (0, 0) if within is None else (within[0].start, within[1].start)
+    crop = mask if within is None else mask[within]
+    if crop.dtype != np.uint8 or crop.ndim != 2:
+        crop = crop != 0 if crop.ndim == 2 else (crop != 0).any(axis=tuple(range(2, crop.ndim)))
+        crop = crop.view(np.uint8)
+    x, y, w, h = cv2.boundingRect(crop)
+    if w == 0 or h == 0:
+        return None
+    return slice(y0 + y, y0 + y + h), slice(x0 + x, x0 + x + w)
+
+
+def _grow(box: tuple[slice, slice], margin: int, shape: tuple[int, ...]) -> tuple[slice, slice]:
+    """`box` grown by `margin` on every side, clipped to an image of `shape`."""
+    rows, cols = shape[:2]
+    return (
+        slice(max(box[0].start - margin, 0), min(box[0].stop + margin, rows)),
+        slice(max(box[1].start - margin, 0), min(box[1].stop + margin, cols)),
+    )
+
+
+def _shift(box: tuple[slice, slice], by: tuple[slice, slice], sign: int = 1) -> tuple[slice, slice]:
+    """`box` moved by the corner of `by`: from `by`'s coordinates to the image's (sign 1) or back (-1)."""
+    return tuple(slice(b.start + sign * o.start, b.stop + sign * o.start) for b, o in zip(box, by))
+
+
+def _subtract(
+    image: np.ndarray, plate: np.ndarray, config: ObserveConfig, out: np.ndarray | None = None
+) -> tuple[np.ndarray, tuple[slice, slice] | None]:
+    """`silhouette_from_background` of checked grey views (into zeros `out` when given), and the tight bounding
+    box of the mask (or None).
+
+    NOTE: everything runs on crops, each grown by the reach of the filter applied to it, so that every pixel
+    that can be foreground gets the value the whole-image computation gives it. The whole image only sees an
+    8-bit test that bounds where the candidates (`diff > threshold`) can be: since
+    `|(i - offset) - gain q| <= |i - q| + |offset| + |gain - 1| 255` for grey levels i, q, a candidate has
+    `|i - q| > threshold - |offset| - |gain - 1| 255 - 1` (the 1 covers float rounding); when that bound is
+    above 0 (gain within ~7 % of 1 at the default threshold) the float difference is computed on the box of
+    the pixels that pass it, else on the whole image. The contrast test's dilation runs on the candidates' box
+    grown by its radius (on the whole image it was the costliest step), and the shadow test and the clean-up
+    on the same box as before (the contrast-tested candidates' box grown by `margin`).
+    """
+    out = np.zeros(image.shape, np.uint8) if out is None else out
     gain, offset, sigma = _exposure_fit(image, plate, config)
+    gain32, offset32 = np.float32(gain), np.float32(offset)
+    threshold = max(float(config.diff_threshold), float(config.diff_sigmas) * sigma)
+    contrast = config.contrast_fraction > 0 and config.contrast_radius > 0
+    radius = int(config.contrast_radius) if contrast else 0
+    bound = threshold - abs(float(offset32)) - abs(float(gain32) - 1.0) * 255.0 - 1.0
+    crop = (slice(0, image.shape[0]), slice(0, image.shape[1]))
+    if bound > 0:
+        near = _box_of(cv2.absdiff(image, plate) > bound)
+        if near is None:
+            return out, None
+        crop = _grow(near, radius, image.shape)
 
     # Offset-free frame and plate in the frame's exposure: a shadow then scales one into the other.
-    frame0 = image.astype(np.float32) - np.float32(offset)
-    plate0 = np.float32(gain) * plate.astype(np.float32)
-    diff = cv2.absdiff(frame0, plate0)
-    threshold = max(float(config.diff_threshold), float(config.diff_sigmas) * sigma)
+    def offset_free(box):
+        frame0 = image[box].astype(np.float32)
+        frame0 -= offset32
+        return frame0, gain32 * plate[box].astype(np.float32)
+
+    diff = cv2.absdiff(*offset_free(crop))
     candidate = diff > threshold
-    if config.contrast_fraction > 0 and config.contrast_radius > 0:
-        r = 2 * int(config.contrast_radius) + 1
+    box0 = _box_of(candidate)
+    if box0 is None:
+        return out, None
+    box0 = _grow(_shift(box0, crop), radius, image.shape)  # inside `crop`, which is grown by the radius too
+    diff, candidate = diff[_shift(box0, crop, -1)], candidate[_shift(box0, crop, -1)]
+    if contrast:
+        r = 2 * radius + 1
         candidate &= diff >= np.float32(config.contrast_fraction) * cv2.dilate(diff, np.ones((r, r), np.uint8))
 
-    out = np.zeros(image.shape, np.uint8)
     margin = max(int(config.shadow_window), int(config.open_size), int(config.close_size), 1) + 2
-    box = _bounding_box(candidate, margin)
-    if box is None:
-        return out
-    candidate = candidate[box]
+    tight = _box_of(candidate)
+    if tight is None:
+        return out, None
+    tight = _shift(tight, box0)
+    box = _grow(tight, margin, image.shape)
+    mask = np.zeros((box[0].stop - box[0].start, box[1].stop - box[1].start), np.uint8)
+    mask[_shift(tight, box, -1)] = candidate[_shift(tight, box0, -1)]
     if config.shadow_hi > config.shadow_lo:
-        candidate &= ~_shadow(frame0[box], plate0[box], sigma, config)
-    mask = np.where(candidate, 255, 0).astype(np.uint8)
+        mask[_shadow(*offset_free(box), sigma, config)] = 0
+    mask *= np.uint8(255)
     if config.open_size > 1:
         mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((config.open_size,) * 2, np.uint8))
     if config.close_size > 1:
@@ -315,7 +425,7 @@ def silhouette_from_background(
     # on every side where it is not the image border itself.
     mask = _fill_small_holes(mask, int(config.max_hole_area))
     out[box] = _keep_large_components(mask, int(config.min_component_area))
-    return out
+    return out, _box_of(out, box)
 
 
 def silhouettes(seq: Sequence, frame: int, config: ObserveConfig = ObserveConfig()) -> np.ndarray:
@@ -324,18 +434,65 @@ def silhouettes(seq: Sequence, frame: int, config: ObserveConfig = ObserveConfig
     The sequence's given masks (`silhouettes/`) when it has them, otherwise background subtraction against its
     plates (`backgrounds/`). Raises `SequenceError` when the sequence has neither.
     """
+    return _masks(seq, frame, config)[0]
+
+
+def _masks(
+    seq: Sequence, frame: int, config: ObserveConfig, images: np.ndarray | None = None
+) -> tuple[np.ndarray, list[tuple[slice, slice] | None]]:
+    """`silhouettes` (from the frame's `images` when given) and each mask's tight bounding box."""
     from .sequence import SequenceError
 
     if seq.has_silhouettes:
-        return np.stack([_binarize(m) for m in seq.silhouettes(frame)])
+        binary = np.stack([_binarize(m) for m in seq.silhouettes(frame)])
+        _check_silhouettes(seq, frame, binary, config)
+        return binary, [_box_of(m) for m in binary]
     if not seq.has_backgrounds:
         raise SequenceError(
             f"{seq.path}: the sequence has neither silhouettes/ nor backgrounds/, so no silhouette can be "
             "extracted; add background plates (backgrounds/<cam>.png) or given masks (silhouettes/<cam>/)."
         )
-    images = seq.images(frame)
-    plates = seq.backgrounds()
-    return np.stack([silhouette_from_background(i, b, config) for i, b in zip(images, plates)])
+    images = seq.images(frame) if images is None else images
+    binary, boxes = _subtract_views(images, seq.backgrounds(), config)
+    _check_silhouettes(seq, frame, binary, config)
+    return binary, boxes
+
+
+def _check_silhouettes(seq: Sequence, frame: int, binary: np.ndarray, config: ObserveConfig) -> None:
+    """Refuse (`apsojax.sequence.SilhouetteError`) a view whose silhouette is empty (nothing to track it by: a
+    wrong plate, a mask of another frame, the person out of view) or covers more than
+    `max_foreground_fraction` of its image (an inverted mask, a plate of another scene, a change of light):
+    tracking on it would give a plausible-looking, wrong pose."""
+    from .sequence import SilhouetteError
+
+    f = int(frame) % seq.n_frames
+    for c, cam in enumerate(seq.camera_names):
+        n = int(np.count_nonzero(binary[c]))
+        frac = n / binary[c].size
+        if n and frac <= config.max_foreground_fraction:
+            continue
+        if seq.has_silhouettes:
+            where, how = seq.path / "silhouettes" / cam / f"{f:06d}.png", "the given mask"
+            hint = "is it of another frame?" if not n else "is it inverted (foreground must be white)?"
+        else:
+            where = seq.path / "images" / cam / f"{f:06d}.png"
+            how = f"background subtraction against {seq.path / 'backgrounds' / f'{cam}.png'}"
+            hint = "is the person out of view, or the plate wrong?" if not n else "is the plate of another scene?"
+        what = (
+            "is empty"
+            if not n
+            else f"covers {frac:.0%} of the image (observe.max_foreground_fraction: {config.max_foreground_fraction:g})"
+        )
+        raise SilhouetteError(f"{where}: camera {cam!r}, frame {f}: the silhouette from {how} {what}; {hint}", cam, f)
+
+
+def _subtract_views(images, plates, config) -> tuple[np.ndarray, list[tuple[slice, slice] | None]]:
+    """`_subtract` of every view: (C, H, W) masks and their boxes."""
+    images, plates = [_as_grey(i, "image") for i in images], [_as_grey(b, "background") for b in plates]
+    if any(i.shape != b.shape for i, b in zip(images, plates)):
+        raise ValueError(f"images {images[0].shape} and backgrounds {plates[0].shape} differ in size.")
+    binary = np.zeros((len(images), *images[0].shape), np.uint8)
+    return binary, [_subtract(i, b, config, out)[1] for i, b, out in zip(images, plates, binary)]
 
 
 def edge_map(image: np.ndarray, silhouette: np.ndarray, config: ObserveConfig = ObserveConfig()) -> np.ndarray:
@@ -350,16 +507,22 @@ def edge_map(image: np.ndarray, silhouette: np.ndarray, config: ObserveConfig = 
     if mask.shape != image.shape:
         raise ValueError(f"image {image.shape} and silhouette {mask.shape} differ in size.")
     near = np.where(mask > 0, 255, 0).astype(np.uint8)
+    out = np.zeros(image.shape, np.uint8)
+    _edges_into(out, image, near, _box_of(near), config)
+    return out
+
+
+def _edges_into(out, image, binary, tight, config: ObserveConfig) -> None:
+    """`edge_map` of a 0 / 255 mask whose nonzero pixels lie in the box `tight`, written into zeros `out`."""
+    if tight is None:
+        return
     d = max(int(config.edge_dilation), 0)
     blur = max(float(config.edge_blur), 0.0)
     # Everything happens within the dilated mask and the blur's reach: work on that crop only (speed).
-    box = _bounding_box(near, d + int(np.ceil(4.0 * blur)) + 2)
-    out = np.zeros(image.shape, np.uint8)
-    if box is None:
-        return out
-    near = near[box]
+    box = _grow(tight, d + int(np.ceil(4.0 * blur)) + 2, image.shape)
+    near = binary[box]
     if d > 0:
-        near = cv2.dilate(near, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * d + 1, 2 * d + 1)))
+        near = cv2.dilate(near, _ellipse(2 * d + 1))
     # Sobel on the crop with BORDER_REPLICATE; the crop boundary is >= 2 px outside the dilated mask, so the
     # values that survive the masking do not depend on where the crop was cut.
     grey = image[box].astype(np.float32)
@@ -371,9 +534,15 @@ def edge_map(image: np.ndarray, silhouette: np.ndarray, config: ObserveConfig = 
         magnitude = cv2.GaussianBlur(magnitude, (0, 0), blur, borderType=cv2.BORDER_CONSTANT)
     peak = float(magnitude.max())
     if peak <= 0.0:
-        return out
+        return
     out[box] = np.clip(magnitude * np.float32(255.0 / peak) + 0.5, 0, 255).astype(np.uint8)
-    return out
+
+
+@functools.lru_cache(maxsize=8)
+def _ellipse(size: int) -> np.ndarray:
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
+    kernel.flags.writeable = False
+    return kernel
 
 
 def silhouette_map(mask: np.ndarray, config: ObserveConfig = ObserveConfig()) -> np.ndarray:
@@ -383,28 +552,28 @@ def silhouette_map(mask: np.ndarray, config: ObserveConfig = ObserveConfig()) ->
     silhouette term changes smoothly as a model edge crosses the image edge, instead of in one-pixel steps.
     """
     binary = np.where(np.asarray(mask) > 0, 255, 0).astype(np.uint8)
-    sigma = float(config.silhouette_blur)
-    if sigma <= 0:
-        return binary
-    box = _bounding_box(binary, int(np.ceil(4.0 * sigma)) + 1)
-    if box is None:
+    if float(config.silhouette_blur) <= 0:
         return binary
     out = np.zeros_like(binary)
-    out[box] = cv2.GaussianBlur(binary[box], (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)
+    _silhouette_into(out, binary, _box_of(binary), config)
     return out
+
+
+def _silhouette_into(out, binary, tight, config: ObserveConfig) -> None:
+    """`silhouette_map` of a 0 / 255 mask whose nonzero pixels lie in the box `tight`, written into zeros `out`."""
+    sigma = float(config.silhouette_blur)
+    if tight is None:
+        return
+    if sigma <= 0:
+        out[tight] = binary[tight]
+        return
+    box = _grow(tight, int(np.ceil(4.0 * sigma)) + 1, binary.shape)
+    out[box] = cv2.GaussianBlur(binary[box], (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)
 
 
 def _morton(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Z-order (Morton) code of 16-bit pixel coordinates: interleaved bits, y above x."""
-
-    def spread(v: np.ndarray) -> np.ndarray:
-        v = v.astype(np.uint32) & 0xFFFF
-        v = (v | (v << 8)) & 0x00FF00FF
-        v = (v | (v << 4)) & 0x0F0F0F0F
-        v = (v | (v << 2)) & 0x33333333
-        return (v | (v << 1)) & 0x55555555
-
-    return spread(x) | (spread(y) << 1)
+    return _spread(x) | (_spread(y) << 1)
 
 
 def sample_silhouette_pixels(mask: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -426,22 +595,45 @@ def sample_silhouette_pixels(mask: np.ndarray, k: int) -> tuple[np.ndarray, np.n
         raise ValueError(f"mask must be (H, W), got shape {mask.shape}.")
     points = np.zeros((k, 2), np.float32)
     valid = np.zeros((k,), bool)
-    box = _bounding_box(np.where(mask != 0, 255, 0).astype(np.uint8), 0)
-    if box is None or k == 0:
-        return points, valid
-    ys, xs = np.nonzero(mask[box])
-    ys, xs = ys + box[0].start, xs + box[1].start
-    n = xs.size
-    order = np.argsort(_morton(xs, ys), kind="stable")
-    if n <= k:
-        chosen = order
-    else:
-        chosen = order[((np.arange(k) + 0.5) * (n / k)).astype(np.int64)]
-    m = chosen.size
-    points[:m, 0] = xs[chosen]
-    points[:m, 1] = ys[chosen]
-    valid[:m] = True
+    _sample_into(points, valid, mask, _box_of(np.where(mask != 0, 255, 0).astype(np.uint8)))
     return points, valid
+
+
+def _spread(v: np.ndarray) -> np.ndarray:
+    v = v.astype(np.uint32) & 0xFFFF
+    v = (v | (v << 8)) & 0x00FF00FF
+    v = (v | (v << 4)) & 0x0F0F0F0F
+    v = (v | (v << 2)) & 0x33333333
+    return (v | (v << 1)) & 0x55555555
+
+
+def _compact(v: np.ndarray) -> np.ndarray:
+    """The inverse of `_spread`: every other bit of `v`, from bit 0."""
+    v = v & 0x55555555
+    v = (v | (v >> 1)) & 0x33333333
+    v = (v | (v >> 2)) & 0x0F0F0F0F
+    v = (v | (v >> 4)) & 0x00FF00FF
+    return (v | (v >> 8)) & 0x0000FFFF
+
+
+def _sample_into(points, valid, mask, tight) -> None:
+    """`sample_silhouette_pixels` of a mask whose nonzero pixels lie in the box `tight`, into zeros `points`,
+    `valid`. NOTE: Morton codes are distinct per pixel, so sorting the codes (and decoding the chosen ones)
+    orders the pixels exactly as a stable argsort of them does, at a fraction of its cost."""
+    k = points.shape[0]
+    if tight is None or k == 0:
+        return
+    rows = np.arange(tight[0].start, tight[0].stop)
+    cols = np.arange(tight[1].start, tight[1].stop)
+    codes = (_spread(cols)[None, :] | (_spread(rows)[:, None] << 1))[mask[tight] != 0]
+    codes.sort()
+    n = codes.size
+    if n > k:
+        codes = codes[((np.arange(k) + 0.5) * (n / k)).astype(np.int64)]
+    m = codes.size
+    points[:m, 0] = _compact(codes)
+    points[:m, 1] = _compact(codes >> 1)
+    valid[:m] = True
 
 
 def observe_images(
@@ -470,23 +662,31 @@ def observe_images(
         masks = np.asarray(masks)
         if masks.shape != images.shape:
             raise ValueError(f"masks {masks.shape} and images {images.shape} differ in shape.")
-        binary = np.stack([_binarize(m) for m in masks])
+        binary, boxes = np.stack([_binarize(m) for m in masks]), None
     elif backgrounds is not None:
         backgrounds = np.asarray(backgrounds)
         if backgrounds.shape != images.shape:
             raise ValueError(f"backgrounds {backgrounds.shape} and images {images.shape} differ in shape.")
-        binary = np.stack([silhouette_from_background(i, b, config) for i, b in zip(images, backgrounds)])
+        binary, boxes = _subtract_views(images, backgrounds, config)
     else:
         raise ValueError("observe_images needs either masks= (given silhouettes) or backgrounds= (plates).")
-    return _observation(images, binary, config, coverage_points)
+    return _observation(images, binary, config, coverage_points, boxes)
 
 
-def _observation(images: np.ndarray, binary: np.ndarray, config: ObserveConfig, k: int) -> Observation:
-    sil = np.stack([silhouette_map(m, config) for m in binary])
-    edges = np.stack([edge_map(i, m, config) for i, m in zip(images, binary)])
-    samples = [sample_silhouette_pixels(m, k) for m in binary]
-    points = np.stack([p for p, _ in samples]).astype(np.float32)
-    valid = np.stack([v for _, v in samples])
+def _observation(
+    images: np.ndarray, binary: np.ndarray, config: ObserveConfig, k: int, boxes: list | None = None
+) -> Observation:
+    """The maps and samples of (C, H, W) 0 / 255 masks (`boxes`: each one's tight bounding box, when known),
+    each computed on the crop of the mask's box that its filters reach, into zero-filled (C, ...) outputs."""
+    boxes = [_box_of(m) for m in binary] if boxes is None else boxes
+    sil = np.zeros(binary.shape, np.uint8)
+    edges = np.zeros(binary.shape, np.uint8)
+    points = np.zeros((len(binary), k, 2), np.float32)
+    valid = np.zeros((len(binary), k), bool)
+    for c, (image, mask, box) in enumerate(zip(images, binary, boxes)):
+        _silhouette_into(sil[c], mask, box, config)
+        _edges_into(edges[c], _as_grey(image, "image"), mask, box, config)
+        _sample_into(points[c], valid[c], mask, box)
     return Observation(silhouette=sil, edges=edges, coverage_points=points, coverage_valid=valid)
 
 
@@ -495,8 +695,9 @@ def observe(
 ) -> Observation:
     """The `Observation` of one frame of a sequence: silhouettes (given or by background subtraction, see
     `silhouettes`), their maps, edge maps and `coverage_points` silhouette samples per view."""
-    binary = silhouettes(seq, frame, config)
-    return _observation(seq.images(frame), binary, config, coverage_points)
+    images = seq.images(frame)  # read once, for the subtraction and the edges
+    binary, boxes = _masks(seq, frame, config, images)
+    return _observation(images, binary, config, coverage_points, boxes)
 
 
 # ------------------------------------------------------------------------- to the device (distortion-free)
@@ -504,8 +705,27 @@ def observe(
 
 @functools.lru_cache(maxsize=16)
 def _undistort_maps(K: bytes, dist: bytes, size: tuple[int, int]):
+    """OpenCV's fixed-point undistortion maps of one camera, and for each output row (column) the first and
+    last source row (column) its pixels read: `(map1, map2, row_lo, row_hi, col_lo, col_hi)`, read-only."""
     K_, d_ = np.frombuffer(K).reshape(3, 3), np.frombuffer(dist)
-    return cv2.initUndistortRectifyMap(K_, d_, None, K_, size, cv2.CV_16SC2)
+    m1, m2 = cv2.initUndistortRectifyMap(K_, d_, None, K_, size, cv2.CV_16SC2)
+    # NOTE: with CV_16SC2 maps, INTER_LINEAR reads the source pixels (x, y) .. (x + 1, y + 1), (x, y) = map1.
+    sx, sy = m1[..., 0].astype(np.int64), m1[..., 1].astype(np.int64)
+    reach = (sy.min(1), sy.max(1) + 1, sx.min(0), sx.max(0) + 1)
+    for a in (m1, m2, *reach):
+        a.flags.writeable = False
+    return (m1, m2, *reach)
+
+
+def _remap_box(src_box, reach) -> tuple[slice, slice] | None:
+    """The output rows x columns whose pixels can read a pixel of `src_box` (None: none can)."""
+    (y0, y1), (x0, x1) = (src_box[0].start, src_box[0].stop - 1), (src_box[1].start, src_box[1].stop - 1)
+    row_lo, row_hi, col_lo, col_hi = reach
+    rows = np.flatnonzero((row_hi >= y0) & (row_lo <= y1))
+    cols = np.flatnonzero((col_hi >= x0) & (col_lo <= x1))
+    if rows.size == 0 or cols.size == 0:
+        return None
+    return slice(int(rows[0]), int(rows[-1]) + 1), slice(int(cols[0]), int(cols[-1]) + 1)
 
 
 def undistort_maps(maps: np.ndarray, cams: Cameras) -> np.ndarray:
@@ -514,17 +734,30 @@ def undistort_maps(maps: np.ndarray, cams: Cameras) -> np.ndarray:
     ``out[c][K x]`` is ``maps[c]`` at the distorted position of the normalised point ``x`` (bilinear), so
     the fitness kernel reads the maps with the plain pinhole ``K x``. Pixels that see nothing of the
     original image read 0.
+
+    NOTE: a map is zero outside the bounding box of its nonzero pixels, and a remapped pixel is zero unless
+    one of the four source pixels it reads lies in that box; so only the output rows and columns that read
+    the box (from the per-row and per-column reach of the cached maps) are remapped, the rest is zero. Each
+    remapped pixel is what remapping the whole map gives it (OpenCV remaps pixel by pixel), bit for bit.
     """
     maps = np.asarray(maps)
-    out = np.empty_like(maps)
+    out = np.zeros_like(maps)
+    Ks, dists = np.asarray(cams.K, np.float64), np.asarray(cams.dist, np.float64)  # one transfer each
     for c in range(cams.n):
-        K = np.ascontiguousarray(cams.K[c], np.float64)
-        d = np.ascontiguousarray(cams.dist[c], np.float64)
+        K, d = np.ascontiguousarray(Ks[c]), np.ascontiguousarray(dists[c])
         if not np.any(d):
             out[c] = maps[c]
             continue
-        m1, m2 = _undistort_maps(K.tobytes(), d.tobytes(), tuple(int(v) for v in cams.image_size))
-        out[c] = cv2.remap(maps[c], m1, m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        src = _box_of(maps[c])
+        if src is None:
+            continue
+        m1, m2, *reach = _undistort_maps(K.tobytes(), d.tobytes(), tuple(int(v) for v in cams.image_size))
+        box = _remap_box(src, reach)
+        if box is None:
+            continue
+        out[c][box] = cv2.remap(
+            maps[c], m1[box], m2[box], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0
+        )
     return out
 
 
@@ -536,20 +769,20 @@ def device_observations(observation: Observation, cams: Cameras) -> Observations
     coverage samples undistorted (``cv2.undistortPoints``) into the normalised coordinates the kernel
     compares with projected cone axes.
     """
-    import jax.numpy as jnp
+    import jax
 
     from .fitness import Observations
 
     pts = np.asarray(observation.coverage_points, np.float64)
     norm = np.empty_like(pts)
+    Ks, dists = np.asarray(cams.K, np.float64), np.asarray(cams.dist, np.float64)  # one transfer each
     for c in range(cams.n):
-        K = np.asarray(cams.K[c], np.float64)
-        d = np.asarray(cams.dist[c], np.float64)
-        norm[c] = cv2.undistortPoints(pts[c].reshape(-1, 1, 2), K, d).reshape(-1, 2)
+        norm[c] = cv2.undistortPoints(pts[c].reshape(-1, 1, 2), Ks[c], dists[c]).reshape(-1, 2)
     valid = np.asarray(observation.coverage_valid, bool) & np.all(np.isfinite(norm), -1)
-    return Observations(
-        silhouette=jnp.asarray(undistort_maps(observation.silhouette, cams), jnp.uint8),
-        edges=jnp.asarray(undistort_maps(observation.edges, cams), jnp.uint8),
-        coverage_xy=jnp.asarray(np.where(valid[..., None], norm, 0.0), jnp.float32),
-        coverage_valid=jnp.asarray(valid),
+    arrays = (
+        np.asarray(undistort_maps(observation.silhouette, cams), np.uint8),
+        np.asarray(undistort_maps(observation.edges, cams), np.uint8),
+        np.where(valid[..., None], norm, 0.0).astype(np.float32),
+        valid,
     )
+    return Observations(*jax.device_put(arrays))  # one transfer call for the four (~0.3 ms less than four)

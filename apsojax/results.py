@@ -549,6 +549,13 @@ def read_run(path) -> Run:
     path = Path(path)
     if not (path / "summary.json").is_file():
         raise FileNotFoundError(f"{path / 'summary.json'}: not found; is {path} a run folder (`apsojax track`)?")
+    try:
+        return _read_run(path)
+    except (OSError, EOFError, ValueError, KeyError, TypeError) as e:
+        raise ValueError(f"{path}: not a readable run folder: {type(e).__name__}: {' '.join(str(e).split())}") from e
+
+
+def _read_run(path: Path) -> Run:
     info = json.loads((path / "summary.json").read_text())
     k = int(info["frames_written"])
     if k:  # only frames whose every record was written (a crash may lose pages the summary counted)

@@ -21,7 +21,9 @@ from __future__ import annotations
 
 import math
 import numbers
+import os
 import struct
+import zlib
 from collections.abc import Iterable, Iterator
 from collections.abc import Sequence as SequenceABC
 from pathlib import Path
@@ -32,6 +34,7 @@ import numpy as np
 import yaml
 
 from .cameras import CalibrationError, Cameras, load_calibration, save_calibration
+from .joints import JOINT_NAMES
 from .yamlio import load_yaml
 
 __all__ = [
@@ -39,37 +42,31 @@ __all__ = [
     "DEFAULT_JOINT_NAMES",
     "Sequence",
     "SequenceError",
+    "SilhouetteError",
     "load_sequence",
     "write_sequence",
 ]
 
-JOINT_NAMES: tuple[str, ...] = (
-    "pelvis",
-    "thorax",
-    "head",
-    "lshoulder",
-    "lelbow",
-    "lwrist",
-    "rshoulder",
-    "relbow",
-    "rwrist",
-    "lhip",
-    "lknee",
-    "lankle",
-    "rhip",
-    "rknee",
-    "rankle",
-)
-"""The 15 joints of the HumanEva error measure, in the order of DATASET.md."""
-
 DEFAULT_JOINT_NAMES = JOINT_NAMES
 
 _REQUIRED_KEYS = ("name", "fps", "frames", "cameras")
+MAX_WORLD_MM = 1.0e7
+"""Ground-truth coordinates beyond ±10 km are refused: not millimetres of a capture volume (and float32 keeps
+a millimetre's precision only to ~16 km)."""
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
 class SequenceError(ValueError):
     """A sequence folder is missing a file, or a file in it is unreadable or inconsistent."""
+
+
+class SilhouetteError(SequenceError):
+    """A view's silhouette (given, or from background subtraction) is empty or covers most of its image
+    (`apsojax.observe.silhouettes` checks); ``camera`` and ``frame`` say which view."""
+
+    def __init__(self, message: str, camera: str | None = None, frame: int | None = None):
+        super().__init__(message)
+        self.camera, self.frame = camera, frame
 
 
 def _frame_file(frame: int) -> str:
@@ -94,33 +91,37 @@ def _check_metadata(where: Path | str, data: Any) -> dict[str, Any]:
         raise SequenceError(f"{where}: missing required key(s) {missing}")
     name = data["name"]
     if not isinstance(name, str) or not name:
-        raise SequenceError(f"{where}: 'name' must be a non-empty string, got {name!r}")
+        raise SequenceError(f"{where}: 'name' must be a non-empty string, got {name!r:.80}")
     fps = data["fps"]
     if not _is_number(fps) or not math.isfinite(fps) or fps <= 0:
-        raise SequenceError(f"{where}: 'fps' must be a positive number, got {fps!r}")
+        raise SequenceError(f"{where}: 'fps' must be a positive number, got {fps!r:.80}")
     frames = data["frames"]
     if not isinstance(frames, numbers.Integral) or isinstance(frames, bool) or frames <= 0:
-        raise SequenceError(f"{where}: 'frames' must be a positive integer, got {frames!r}")
+        raise SequenceError(f"{where}: 'frames' must be a positive integer, got {frames!r:.80}")
     cameras = data["cameras"]
     if (
         not isinstance(cameras, list)
         or not cameras
-        or not all(isinstance(c, str) and c and "/" not in c and "\\" not in c for c in cameras)
+        or not all(
+            isinstance(c, str) and c.strip() and c not in (".", "..") and not set(c) & {"/", "\\", "\0"}
+            for c in cameras
+        )
     ):
-        raise SequenceError(f"{where}: 'cameras' must be a non-empty list of camera names, got {cameras!r}")
+        raise SequenceError(f"{where}: 'cameras' must be a non-empty list of camera names, got {cameras!r:.80}")
     dup = sorted({c for c in cameras if cameras.count(c) > 1})
     if dup:
         raise SequenceError(f"{where}: 'cameras' lists {dup} more than once")
     up = data.get("up", [0.0, 0.0, 1.0])
     if not isinstance(up, (list, tuple)) or len(up) != 3 or not all(_is_number(v) and math.isfinite(v) for v in up):
-        raise SequenceError(f"{where}: 'up' must be a list of 3 finite numbers, got {up!r}")
+        raise SequenceError(f"{where}: 'up' must be a list of 3 finite numbers, got {up!r:.80}")
     up = np.asarray(up, dtype=np.float64)
+    up = up / max(float(np.max(np.abs(up))), 1e-300)  # scaled first: the norm of [1e308, 1e308, 0] is inf
     norm = float(np.linalg.norm(up))
-    if norm == 0.0:
+    if not norm > 1e-12:
         raise SequenceError(f"{where}: 'up' must not be the zero vector")
     joint_names = data.get("joint_names", list(JOINT_NAMES))
     if not isinstance(joint_names, list) or not joint_names or not all(isinstance(j, str) and j for j in joint_names):
-        raise SequenceError(f"{where}: 'joint_names' must be a non-empty list of names, got {joint_names!r}")
+        raise SequenceError(f"{where}: 'joint_names' must be a non-empty list of names, got {joint_names!r:.80}")
     dup = sorted({j for j in joint_names if joint_names.count(j) > 1})
     if dup:
         raise SequenceError(f"{where}: 'joint_names' lists {dup} more than once")
@@ -128,7 +129,7 @@ def _check_metadata(where: Path | str, data: Any) -> dict[str, Any]:
     if source is None:
         source = ""
     if not isinstance(source, str):
-        raise SequenceError(f"{where}: 'source' must be text, got {source!r}")
+        raise SequenceError(f"{where}: 'source' must be text, got {source!r:.80}")
     return {
         "name": name,
         "fps": float(fps),
@@ -140,22 +141,106 @@ def _check_metadata(where: Path | str, data: Any) -> dict[str, Any]:
     }
 
 
-def _png_size(path: Path) -> tuple[int, int]:
-    """(width, height) of a PNG from its header (the first 24 bytes), checking it is an 8-bit PNG."""
+_OTHER_FORMATS = (
+    (b"\xff\xd8\xff", "JPEG"),
+    (b"GIF8", "GIF"),
+    (b"BM", "BMP"),
+    (b"II*\x00", "TIFF"),
+    (b"MM\x00*", "TIFF"),
+    (b"RIFF", "RIFF/WebP"),
+    (b"\x93NUMPY", ".npy"),
+)
+
+
+def _not_png(path: Path, head: bytes) -> SequenceError:
+    if not head:
+        return SequenceError(f"{path}: empty file (0 bytes), not a PNG image")
+    kind = next((name for magic, name in _OTHER_FORMATS if head.startswith(magic)), None)
+    return SequenceError(f"{path}: not a PNG file" + (f" (its content is {kind}; convert it to PNG)" if kind else ""))
+
+
+def _open_bytes(path: Path, n: int | None = None) -> bytes:
+    """The first ``n`` bytes of ``path`` (all of it for None), or SequenceError naming the file."""
     try:
         with open(path, "rb") as f:
-            head = f.read(26)
+            return f.read() if n is None else f.read(n)
     except FileNotFoundError:
         raise SequenceError(f"{path}: file not found") from None
+    except IsADirectoryError:
+        raise SequenceError(f"{path}: is a folder, not a PNG file") from None
     except OSError as e:
-        raise SequenceError(f"{path}: could not read: {e}") from e
-    if len(head) < 26 or head[:8] != _PNG_SIGNATURE or head[12:16] != b"IHDR":
-        raise SequenceError(f"{path}: not a PNG file")
+        raise SequenceError(f"{path}: could not read: {e.strerror or e}") from e
+
+
+def _png_header(path: Path, head: bytes) -> tuple[int, int]:
+    """(width, height) from a PNG's first 26 bytes, checking it is an 8-bit grey or colour PNG."""
+    if len(head) < 8 or head[:8] != _PNG_SIGNATURE:
+        raise _not_png(path, head)
+    if len(head) < 26 or head[12:16] != b"IHDR":
+        raise SequenceError(f"{path}: truncated or corrupt PNG (no IHDR header chunk)")
     width, height = struct.unpack(">II", head[16:24])
     bit_depth, colour_type = head[24], head[25]
-    if bit_depth != 8 or colour_type not in (0, 2, 3, 4, 6):
+    if colour_type not in (0, 2, 3, 4, 6):
+        raise SequenceError(f"{path}: corrupt PNG header (colour type {colour_type})")
+    if bit_depth != 8:
         raise SequenceError(f"{path}: expected an 8-bit grey or colour PNG, got bit depth {bit_depth}")
     return int(width), int(height)
+
+
+def _png_size(path: Path) -> tuple[int, int]:
+    """(width, height) of a PNG from its header (the first 26 bytes), checking it is an 8-bit PNG."""
+    return _png_header(path, _open_bytes(path, 26))
+
+
+def _png_layout(path: Path) -> tuple[int, int]:
+    """`_png_size`, and the file's chunk layout walked from chunk header to chunk header (8 bytes each, no
+    data read): a truncated file, or one with bytes after IEND missing, is found without decoding it."""
+    try:
+        with open(path, "rb") as f:
+            size = _png_header(path, f.read(26))
+            n, pos = os.fstat(f.fileno()).st_size, 8
+            while True:
+                f.seek(pos)
+                head = f.read(8)
+                if len(head) < 8:
+                    raise SequenceError(f"{path}: truncated PNG ({n} bytes; the file ends before its IEND chunk)")
+                length, kind = struct.unpack(">I4s", head)
+                end = pos + 12 + length
+                if end > n:
+                    raise SequenceError(
+                        f"{path}: truncated PNG ({n} bytes; its {kind.decode('latin-1')!r} chunk at byte {pos} "
+                        f"needs {end - pos})"
+                    )
+                if kind == b"IEND":
+                    return size
+                pos = end
+    except FileNotFoundError:
+        raise SequenceError(f"{path}: file not found") from None
+    except IsADirectoryError:
+        raise SequenceError(f"{path}: is a folder, not a PNG file") from None
+    except OSError as e:
+        raise SequenceError(f"{path}: could not read: {e.strerror or e}") from e
+
+
+def _check_png_chunks(path: Path, data: bytes) -> None:
+    """Walk a PNG's chunks up to IEND, checking each one's length and CRC, so that a truncated or damaged file
+    is refused here with its name (libpng would print a stray line of its own on stderr)."""
+    pos, n = 8, len(data)
+    while True:
+        if pos + 12 > n:
+            raise SequenceError(f"{path}: truncated PNG ({n} bytes; the file ends before its IEND chunk)")
+        length, kind = struct.unpack(">I4s", data[pos : pos + 8])
+        end = pos + 12 + length
+        name = kind.decode("latin-1")
+        if end > n:
+            raise SequenceError(
+                f"{path}: truncated PNG ({n} bytes; its {name!r} chunk at byte {pos} needs {end - pos})"
+            )
+        if zlib.crc32(data[pos + 4 : end - 4]) != struct.unpack(">I", data[end - 4 : end])[0]:
+            raise SequenceError(f"{path}: corrupt PNG (CRC mismatch in its {name!r} chunk at byte {pos})")
+        if kind == b"IEND":
+            return
+        pos = end
 
 
 def _check_size(path: Path, size: tuple[int, int], want: tuple[int, int]) -> None:
@@ -167,11 +252,16 @@ def _check_size(path: Path, size: tuple[int, int], want: tuple[int, int]) -> Non
 
 def _read_grey(path: Path, want: tuple[int, int]) -> np.ndarray:
     """One PNG as (H, W) uint8 grey; BGR(A) converted with cv2; size checked against `want` (width, height)."""
-    if not path.is_file():
-        raise SequenceError(f"{path}: file not found")
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    data = _open_bytes(path)
+    try:
+        size = _png_header(path, data[:26])
+        _check_png_chunks(path, data)
+    except SequenceError as e:
+        raise SequenceError(str(e).replace(f"{path}: ", f"{path}: could not read as an image: ", 1)) from None
+    _check_size(path, size, want)
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if image is None:
-        raise SequenceError(f"{path}: could not read as an image (corrupt or not a PNG)")
+        raise SequenceError(f"{path}: could not read as an image: corrupt PNG data")
     if image.dtype != np.uint8:
         raise SequenceError(f"{path}: expected 8-bit pixels, got {image.dtype}")
     if image.ndim == 3:
@@ -276,6 +366,10 @@ class Sequence:
         return self.path / "backgrounds" / f"{cam}.png"
 
     def _open_ground_truth(self) -> np.ndarray:
+        head = _open_bytes(self._gt_file, 6)
+        if head != b"\x93NUMPY":
+            what = "empty file (0 bytes)" if not head else "no .npy header (write it with numpy.save)"
+            raise SequenceError(f"{self._gt_file}: could not read as a .npy array: {what}")
         try:
             return np.load(self._gt_file, mmap_mode="r", allow_pickle=False)
         except (OSError, ValueError, EOFError) as e:
@@ -288,10 +382,25 @@ class Sequence:
             raise SequenceError(f"{self._gt_file}: shape {gt.shape}, expected (frames, 15, 3) = {want}")
         if not (np.issubdtype(gt.dtype, np.floating) or np.issubdtype(gt.dtype, np.integer)):
             raise SequenceError(f"{self._gt_file}: expected a float array, got dtype {gt.dtype}")
-        if not np.isfinite(gt).all():
-            bad = np.argwhere(~np.isfinite(np.asarray(gt)).all(axis=2))
+        a = np.asarray(gt)
+        if not np.isfinite(a).all():
+            bad = np.argwhere(~np.isfinite(a).all(axis=2))
             raise SequenceError(
                 f"{self._gt_file}: non-finite values (NaN or inf), first at frame {bad[0][0]}, joint {bad[0][1]}"
+            )
+        far = np.argwhere((np.abs(a) > MAX_WORLD_MM).any(axis=2))
+        if far.size:
+            f, j = far[0]
+            raise SequenceError(
+                f"{self._gt_file}: frame {f}, joint {j} is {a[f, j].tolist()}: beyond ±{MAX_WORLD_MM:g} mm, "
+                "not world millimetres"
+            )
+        spread = np.ptp(a, axis=1).max(axis=1) if a.size else np.zeros(0)  # (frames,) extent of the 15 joints
+        flat = np.flatnonzero(spread < 1.0)
+        if flat.size:
+            raise SequenceError(
+                f"{self._gt_file}: frame {flat[0]} has all 15 joints at one point {a[flat[0], 0].tolist()} "
+                f"(within 1 mm; {flat.size} such frame(s)): not a body"
             )
         if len(self.joint_names) != 15:
             raise SequenceError(
@@ -338,6 +447,13 @@ class Sequence:
             self._ground_truth = gt if gt.dtype == np.float32 else np.asarray(gt, dtype=np.float32)
         return self._ground_truth
 
+    def check_frames(self, start: int = 0, stop: int | None = None) -> None:
+        """Check that every image (and given silhouette) of frames ``start .. stop-1`` (default: all) is there
+        and is a complete 8-bit PNG of the calibrated size, from the files' header and chunk headers (no
+        decoding); raises `SequenceError` naming the first bad file. Damaged pixel data (a CRC mismatch) is
+        found when the frame is read."""
+        _check_frame_files(self, range(self.n_frames)[slice(start, stop)])
+
     def image(self, frame: int, camera: str | int) -> np.ndarray:
         """One view of one frame, (H, W) uint8 grey; `camera` is a name or an index into `camera_names`."""
         cam = self.camera_names[self._camera_index(camera)]
@@ -380,6 +496,23 @@ class Sequence:
             m = _read_grey(self.path / "silhouettes" / cam / _frame_file(f), self.image_size)
             masks.append(np.where(m > (0 if m.max() <= 1 else 127), 255, 0).astype(np.uint8))
         return np.stack(masks)
+
+
+def _check_frame_files(seq: Sequence, frames: Iterable[int]) -> None:
+    """Every image (and given silhouette) of ``frames`` exists, is an 8-bit PNG of the sequence's size and is
+    complete (`_png_layout`: its header and chunk headers, no pixel data), so that most damage is found before
+    tracking starts rather than at the frame."""
+    meta_file = seq.path / "sequence.yaml"
+    for f in frames:
+        for cam in seq.camera_names:
+            for kind in ("images", "silhouettes") if seq.has_silhouettes else ("images",):
+                p = seq.path / kind / cam / _frame_file(f)
+                if not p.exists():
+                    raise SequenceError(
+                        f"{p}: file not found ({kind} of camera {cam!r}, frame {f}; {meta_file} says frames: "
+                        f"{seq.n_frames})"
+                    )
+                _check_size(p, _png_layout(p), seq.image_size)
 
 
 def load_sequence(path: str | Path) -> Sequence:

@@ -35,7 +35,16 @@ from .cameras import Cameras
 from .fitness import FitnessConfig, Model, Observations, coverage, fixed_part, partial_swarm_fitness, swarm_fitness
 from .hierarchy import Hierarchy, flat_hierarchy, hpso_hierarchy, scatter_dofs
 
-__all__ = ["TrackerConfig", "TrackerParams", "TrackState", "FrameRecord", "Problem", "init_state", "track_frame"]
+__all__ = [
+    "TrackerConfig",
+    "TrackerParams",
+    "TrackState",
+    "FrameRecord",
+    "Problem",
+    "check_pose",
+    "init_state",
+    "track_frame",
+]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,12 +65,13 @@ class TrackerConfig:
     """
 
     method: Literal["apso", "hpso", "pso"] = "apso"
-    n_particles: int = dataclasses.field(default=10, metadata={"ge": 2})
-    flat_particles: int = dataclasses.field(default=120, metadata={"ge": 2})  # HPSO's 7320 evaluations a frame
+    n_particles: int = dataclasses.field(default=10, metadata={"ge": 2, "le": 100_000})
+    # 120: HPSO's 7320 evaluations a frame
+    flat_particles: int = dataclasses.field(default=120, metadata={"ge": 2, "le": 100_000})
     scoring: Literal["placed", "whole"] = "placed"
     predict: Literal["none", "velocity"] = "none"
     fitness: FitnessConfig = FitnessConfig()
-    max_iterations: int = dataclasses.field(default=200, metadata={"ge": 1})
+    max_iterations: int = dataclasses.field(default=200, metadata={"ge": 1, "le": 100_000})
     partial: bool = True
 
     def __post_init__(self):
@@ -154,6 +164,7 @@ class FrameRecord(NamedTuple):
     repeats: Int[Array, " steps"]  # APSO repeats per step
     evaluations: Int[Array, ""]  # fitness evaluations this frame (initial swarms included)
     result: Int[Array, " steps"]  # worst apsojax.pso.RESULTS code of each step's searches
+    next_level: Int[Array, " steps"]  # inertia level each step starts the next frame with (Fig. 2)
 
 
 class StepInputs(NamedTuple):
@@ -180,7 +191,41 @@ class StepOutputs(NamedTuple):
     result: Int[Array, ""]
 
 
+def check_pose(pose, what: str = "initial pose", limits=None) -> None:
+    """Raise ValueError (one line, naming the first bad DOF) unless ``pose`` (host values; a traced pose is
+    not checked) is 31 finite float32 numbers within the joint limits (default: `body.default_limits`;
+    a tolerance of 1e-3 plus 1e-5 of the limit, for rounding)."""
+    import numpy as np
+
+    from .body import DOF_NAMES, default_limits
+
+    if isinstance(pose, jax.core.Tracer):
+        return
+    p = np.asarray(pose)
+    if p.shape != (N_DOF,):
+        raise ValueError(f"{what} must have shape (31,), got {p.shape}")
+    if p.dtype.kind not in "iuf":
+        raise ValueError(f"{what} must be numbers, got dtype {p.dtype}")
+    with np.errstate(over="ignore", invalid="ignore"):
+        p32 = p.astype(np.float32)
+    bad = np.flatnonzero(~np.isfinite(p32))
+    if bad.size:
+        raise ValueError(f"{what}: DOF {DOF_NAMES[bad[0]]!r} is {float(p[bad[0]])!r}, not a finite float32 number")
+    lim = default_limits() if limits is None else np.asarray(limits, np.float64)
+    tol = 1e-3 + 1e-5 * np.abs(lim)  # float32 rounding of a pose on a limit (rx at 20 m: 2e-3 mm)
+    out = np.flatnonzero((p32 < lim[:, 0] - tol[:, 0]) | (p32 > lim[:, 1] + tol[:, 1]))
+    if out.size:
+        i = out[0]
+        raise ValueError(
+            f"{what}: DOF {DOF_NAMES[i]!r} = {float(p32[i]):.6g} is outside its joint limits "
+            f"[{lim[i, 0]:.6g}, {lim[i, 1]:.6g}] (mm, radians)"
+        )
+
+
 def init_state(pose0, key: PRNGKeyArray, n_steps: int, start_level: int = 0) -> TrackState:
+    """The state of one trial before its first frame; ``pose0`` is checked with `check_pose` (finite,
+    within the joint limits)."""
+    check_pose(pose0)
     pose0 = jnp.asarray(pose0, jnp.float32)
     if pose0.shape != (N_DOF,):
         raise ValueError(f"initial pose must have shape (31,), got {pose0.shape}")
@@ -273,5 +318,6 @@ def track_frame(
         out.repeats,
         jnp.sum(out.evaluations) + 1,
         out.result,
+        out.next_level,
     )
     return TrackState(pose, state.pose, out.next_level, state.key, state.frame + 1), record

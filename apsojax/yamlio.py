@@ -41,6 +41,18 @@ class UniqueKeyLoader(yaml.SafeLoader):
         super().__init__(stream)
         self._checked: set[yaml.MappingNode] = set()
 
+    def compose_document(self):
+        node = super().compose_document()
+        if node is not None and _expanded_size(node, {}, set()) > MAX_NODES:
+            raise yaml.composer.ComposerError(
+                None,
+                None,
+                f"the document expands to more than {MAX_NODES:,} values through its aliases (a YAML bomb?); "
+                "write the values out",
+                node.start_mark,
+            )
+        return node
+
     def flatten_mapping(self, node):
         # Called on every mapping before its keys are constructed (and on merge sources before they are
         # merged), so the first call sees the keys written in the file; later calls see merged ones too.
@@ -61,6 +73,36 @@ class UniqueKeyLoader(yaml.SafeLoader):
                 continue
             if first is not key_node.start_mark:
                 raise DuplicateKeyError(key, first, key_node.start_mark)
+
+
+MAX_NODES = 1_000_000
+"""The most values a document may expand to through its aliases (``*a``): a "billion laughs" document of a few
+lines would otherwise expand to 10^9 values when printed or walked."""
+
+
+def _expanded_size(node, memo: dict[int, int], active: set[int]) -> int:
+    """How many nodes ``node`` stands for once every alias is expanded (an alias to an enclosing node, a cycle,
+    counts once); linear in the document's distinct nodes."""
+    key = id(node)
+    if key in memo:
+        return memo[key]
+    if key in active:
+        return 1
+    active.add(key)
+    n = 1
+    if isinstance(node, yaml.SequenceNode):
+        for child in node.value:
+            n += _expanded_size(child, memo, active)
+            if n > MAX_NODES:
+                break
+    elif isinstance(node, yaml.MappingNode):
+        for k, v in node.value:
+            n += _expanded_size(k, memo, active) + _expanded_size(v, memo, active)
+            if n > MAX_NODES:
+                break
+    active.discard(key)
+    memo[key] = n
+    return n
 
 
 def _line_col(text: str, position: int) -> str:

@@ -110,7 +110,7 @@ def test_track_writes_every_file(run_dir, example_path, files):
     assert joints.shape == (2, 2, 15, 3) and poses.shape == (2, 2, 31)
     assert np.all(np.isfinite(joints)) and np.all(np.isfinite(poses))
     run = read_run(run_dir)
-    assert [f for f in FrameRecord._fields if f != "pose"] == list(TrackResult._fields[1:8])  # one name per field
+    assert [f for f in FrameRecord._fields if f != "pose"] == list(TrackResult._fields[1:-2])  # one name per field
     res = run.result
     assert res.frames.tolist() == [1, 2] and res.quality.shape == (2, 2, 12) and res.seconds.shape == (2,)
     assert res.result.shape == (2, 2, 12) and set(np.unique(res.result)) <= {0, 1}

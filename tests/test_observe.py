@@ -13,6 +13,7 @@ import pytest
 from apsojax.observe import (
     Observation,
     ObserveConfig,
+    _exposure_fit,
     edge_map,
     observe,
     observe_images,
@@ -20,6 +21,7 @@ from apsojax.observe import (
     silhouette_from_background,
     silhouette_map,
     silhouettes,
+    undistort_maps,
 )
 from apsojax.sequence import SequenceError, load_sequence, write_sequence
 
@@ -270,3 +272,128 @@ def test_given_silhouettes_and_missing_cues(example, tmp_path: Path):
         silhouettes(bare, 0)
     with pytest.raises(SequenceError):
         observe(bare, 0)
+
+
+# ---- the fast path equals the path it replaced (tests/observe_reference.py), bit for bit ----------------------
+
+CONFIGS = [
+    ObserveConfig(),
+    ObserveConfig(contrast_fraction=0.0),
+    ObserveConfig(shadow_lo=1.0, shadow_hi=1.0),
+    ObserveConfig(shadow_window=1, open_size=1, close_size=3),
+    ObserveConfig(max_hole_area=0, min_component_area=1),
+    ObserveConfig(max_hole_area=5000, min_component_area=2000),
+    ObserveConfig(correct_exposure=False, diff_threshold=10.0),
+    ObserveConfig(exposure_stride=3, exposure_iterations=10, diff_sigmas=20.0),
+    ObserveConfig(edge_dilation=0, edge_blur=0.0, silhouette_blur=0.0),
+    ObserveConfig(edge_dilation=12, edge_blur=3.0, silhouette_blur=2.5, contrast_radius=4),
+]
+
+
+def assert_same(new, old, what=""):
+    assert type(new) is type(old)
+    for name, a, b in zip(new._fields, new, old):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=f"{what} {name}")
+
+
+def test_fast_observe_equals_reference(example):
+    """observe() and device_observations() give what the slow path they replaced gave, bit for bit, on every
+    frame of the example (the slow path, kept verbatim in observe_reference.py, is also what
+    experiments/bench_observe.py times as "before")."""
+    import observe_reference as ref
+
+    from apsojax.observe import device_observations
+
+    seq = example[0]
+    for f in range(FRAMES):
+        new, old = observe(seq, f), ref.observe(seq, f)
+        assert_same(new, old, f"frame {f}")
+        assert_same(device_observations(new, seq.cameras), ref.device_observations(old, seq.cameras), f"frame {f}")
+
+
+@pytest.mark.parametrize("config", CONFIGS, ids=range(len(CONFIGS)))
+def test_fast_subtraction_equals_reference(example, config):
+    """Bit for bit with every clean-up and map setting, under cast shadows and exposure drift: a gain far from
+    1 (1.4, 0.7) takes the whole-image difference, near 1 the 8-bit bound's crop; saturation too."""
+    import observe_reference as ref
+
+    _, images, plates, truth = example
+    modify = [
+        lambda i, t, p: i,
+        lambda i, t, p: cast_shadow(i, t, p, 0.5, -1),
+        exposure(1.02, -1.0),
+        exposure(1.4, 10.0),
+        exposure(0.7, -5.0),
+        exposure(3.0, 0.0),  # mostly saturated: the fit falls back
+    ]
+    for f in (0, 13, 29):
+        for k, m in enumerate(modify):
+            views = np.stack([m(images[f, c], truth[f, c], plates[c]) for c in range(len(CAMERAS))])
+            new = observe_images(views, backgrounds=plates, config=config, coverage_points=64)
+            old = ref.observe_images(views, backgrounds=plates, config=config, coverage_points=64)
+            assert_same(new, old, f"frame {f}, modification {k}")
+            for c in range(len(CAMERAS)):
+                assert ref._exposure_fit(views[c], plates[c], config) == _exposure_fit(views[c], plates[c], config)
+
+
+def test_fast_maps_equal_reference_on_any_mask(example):
+    """The per-view maps and samples of given masks (any 0 / 255, 0 / 1 or bool mask, touching the image
+    border or empty) equal the slow path's."""
+    import observe_reference as ref
+
+    _, images, _, truth = example
+    rng = np.random.default_rng(0)
+    blobs = (cv2.GaussianBlur(rng.random((480, 640)).astype(np.float32), (0, 0), 6.0) > 0.5).astype(np.uint8)
+    border = np.zeros((480, 640), np.uint8)
+    border[:40, :] = 1
+    border[:, 600:] = 1
+    border[200:260, 300:330] = 1
+    masks = [truth[3, 0], truth[20, 2] > 0, blobs, border * 255, border, np.zeros((480, 640), np.uint8)]
+    for config in (ObserveConfig(), CONFIGS[8], CONFIGS[9]):
+        for k, mask in enumerate(masks):
+            image = images[(5 * k) % FRAMES, k % len(CAMERAS)]
+            np.testing.assert_array_equal(edge_map(image, mask, config), ref.edge_map(image, mask, config))
+            np.testing.assert_array_equal(silhouette_map(mask, config), ref.silhouette_map(mask, config))
+            for n in (0, 7, 128, 100_000):
+                for a, b in zip(sample_silhouette_pixels(mask, n), ref.sample_silhouette_pixels(mask, n)):
+                    np.testing.assert_array_equal(a, b)
+        given = np.stack(masks[:4]).astype(np.uint8)
+        views = images[[1, 2, 3, 4], [0, 1, 2, 3]]
+        new = observe_images(views, masks=given, config=config)
+        assert_same(new, ref.observe_images(views, masks=given, config=config))
+
+
+def test_cropped_undistortion_equals_whole_image_remap(example):
+    """`undistort_maps` remaps only the rows and columns that can read a map's nonzero box: the same as
+    remapping the whole map, for mild and strong (barrel, pincushion, tangential) distortion, maps touching
+    the image border, float and 3-channel maps, and cameras without distortion."""
+    import observe_reference as ref
+
+    from apsojax.cameras import Cameras
+
+    seq, images, _, truth = example
+    cams = seq.cameras
+    dist = np.array(
+        [[-0.05, 0, 0, 0, 0], [-0.35, 0.12, 0.002, -0.003, 0.0], [0.25, 0.05, 0, 0, 0], [0, 0, 0, 0, 0]], np.float32
+    )
+    strong = Cameras(cams.names, cams.image_size, np.asarray(cams.K), dist, np.asarray(cams.R), np.asarray(cams.t))
+    rng = np.random.default_rng(1)
+    corner = np.zeros((4, 480, 640), np.uint8)
+    corner[:, :30, :50] = 200
+    corner[:, 450:, 610:] = rng.integers(1, 256, (4, 30, 30))
+    obs = observe(seq, 4)
+    others = (obs.edges.astype(np.float32) / 7, np.stack([obs.silhouette] * 3, -1))  # float, 3 channels
+    for maps in (obs.edges, obs.silhouette, corner, np.zeros_like(corner), truth[9], *others):
+        for c in (cams, strong):
+            np.testing.assert_array_equal(undistort_maps(maps, c), ref.undistort_maps(maps, c))
+
+
+def test_median_is_numpys():
+    from apsojax.observe import _median
+
+    rng = np.random.default_rng(2)
+    for n in (1, 2, 3, 16, 17, 8560, 8561):
+        a = np.round(rng.normal(size=n) * 4) / 2  # ties, like the fit's residuals
+        assert _median(a) == np.median(a)
+        b = rng.normal(size=n)
+        assert _median(b) == np.median(b)

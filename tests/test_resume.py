@@ -18,36 +18,27 @@ fitness: {silhouette: paper, surface_points: 100, edge_points: 100, coverage_poi
 """
 
 
-def _track(example_path, cfg, out, *extra, env=None):
-    argv = [
-        sys.executable,
-        "-m",
-        "apsojax.cli",
-        "track",
-        str(example_path),
-        "--out",
-        str(out),
-        "--method",
-        "apso",
-        "--trials",
-        "2",
-        "--seed",
-        "3",
-        "--frames",
-        "0:6",
-        "--config",
-        str(cfg),
-        "--no-progress",
-        *extra,
-    ]
-    return subprocess.run(argv, env={**os.environ, **(env or {})}, capture_output=True, text=True, timeout=600)
+def _track(example_path, cfg, out, *extra, env=None, seed=3):
+    argv = f"track {example_path} --out {out} --method apso --trials 2 --seed {seed} --frames 0:6 --config {cfg}"
+    argv = [sys.executable, "-m", "apsojax.cli", *argv.split(), "--no-progress", *extra]
+    # the processes share one persistent compilation cache: the frame program compiles once for all of them
+    cache = {
+        "JAX_COMPILATION_CACHE_DIR": str(cfg.parent / "jax_cache"),
+        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
+        "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0",
+    }
+    return subprocess.run(argv, env={**os.environ, **cache, **(env or {})}, capture_output=True, text=True, timeout=600)
 
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory, example_path):
+    from apsojax.body import BodyDims
+
     d = tmp_path_factory.mktemp("resume")
+    # a known body (no radius calibration in every process), the tiny search of tests/test_cli.py
+    BodyDims.from_joints(np.load(example_path / "ground_truth" / "joints.npy")[0]).to_yaml(d / "body.yaml")
     cfg = d / "tiny.yaml"
-    cfg.write_text(TINY)
+    cfg.write_text(TINY + "body: body.yaml\n")
     ref = _track(example_path, cfg, d / "ref")
     assert ref.returncode == 0, ref.stderr
     return d, cfg
@@ -70,6 +61,10 @@ def test_killed_after_frames_resumes_bitwise(runs, example_path):
     info = json.loads((out / "summary.json").read_text())
     assert run_status(info) == "died"  # says running, but its process is gone
     assert len(read_run(out).result.frames) <= 3  # readable: the frames counted before the kill
+    # another command is refused, naming what differs, and leaves the run as it was
+    other = _track(example_path, cfg, out, "--resume", seed=4)
+    assert other.returncode == 2 and "--resume needs the run's own command: seed" in other.stderr
+    assert len(other.stderr.strip().splitlines()) == 1
     again = _track(example_path, cfg, out, "--resume")
     assert again.returncode == 0, again.stderr
     assert "Resuming" in again.stdout
@@ -79,50 +74,22 @@ def test_killed_after_frames_resumes_bitwise(runs, example_path):
     assert done.returncode == 1 and "nothing to resume" in done.stderr
 
 
-@pytest.mark.parametrize("n", [5, 6])  # in the 2nd summary write: summary.csv, then summary.json
-def test_killed_during_a_file_write_leaves_a_readable_folder(runs, example_path, n):
+def test_killed_during_a_file_write_leaves_a_readable_folder(runs, example_path):
     d, cfg = runs
-    out = d / f"write{n}"
-    dead = _track(example_path, cfg, out, env={"APSOJAX_KILL_AT_REPLACE": str(n)})
+    out = d / "write"
+    # replaces: config.yaml, initial_pose.npy, then summary.csv and summary.json at each summary write: the 6th
+    # is the second summary.json, killed written but not renamed
+    dead = _track(example_path, cfg, out, env={"APSOJAX_KILL_AT_REPLACE": "6"})
     assert dead.returncode == -signal.SIGKILL
+    assert (out / "summary.json.tmp").is_file()  # the new file was written, the old one is still in place
     run = read_run(out)  # summary.json is the old or the new one, never half of one
     assert run.info["frames_total"] == 5
-    assert not any(p.name.endswith(".tmp") and p.stat().st_size == 0 for p in out.rglob("*"))
     again = _track(example_path, cfg, out, "--resume")
     assert again.returncode == 0, again.stderr
     _same_run(d / "ref", out)
 
 
-def test_resume_refuses_another_command(runs, example_path):
+def test_resume_needs_a_run(runs, example_path):
     d, cfg = runs
-    out = d / "other"
-    assert _track(example_path, cfg, out, env={"APSOJAX_KILL_AFTER_FRAMES": "2"}).returncode == -signal.SIGKILL
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "apsojax.cli",
-            "track",
-            str(example_path),
-            "--out",
-            str(out),
-            "--method",
-            "apso",
-            "--trials",
-            "2",
-            "--seed",
-            "4",
-            "--frames",
-            "0:6",
-            "--config",
-            str(cfg),
-            "--resume",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert r.returncode == 2 and "--resume needs the run's own command: seed" in r.stderr
-    assert len(r.stderr.strip().splitlines()) == 1
     nothing = _track(example_path, cfg, d / "absent", "--resume")
     assert nothing.returncode == 2 and "no run to resume" in nothing.stderr

@@ -67,6 +67,7 @@ observe:                      # image cues (host side, OpenCV): see apsojax.obse
   edge_dilation: 5            # edges are kept only within this distance of the silhouette
   edge_blur: 1.5              # Gaussian sigma smoothing the edge map
   silhouette_blur: 1.0        # Gaussian sigma of the silhouette map (0: the binary mask)
+  max_foreground_fraction: 0.5 # a view whose silhouette is empty, or covers more than this fraction of its image, is refused
 
 body: null                    # a BodyDims YAML (lengths:, radii:) or null: estimated from the ground truth of the
                               # initial frame (a sequence without ground truth needs one)

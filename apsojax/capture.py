@@ -1,0 +1,1282 @@
+"""Real captures in: the calibration files of common rigs, one video (or image folder) per camera, and a
+background estimated from the capture itself when no empty-scene plate exists.
+
+**Calibration** (:func:`read_calibration`, told apart by name and content; units become apsojax's: mm,
+world → camera ``x_cam = R @ x_world + t``, OpenCV's pinhole + ``[k1, k2, p1, p2, k3]`` distortion):
+
+- Pose2Sim / anipose TOML: one table per camera with ``size`` [w, h], ``matrix`` K, ``distortions`` (4 or 5),
+  ``rotation`` (Rodrigues vector, world → camera), ``translation`` (**metres**), ``fisheye`` (refused when true);
+  ``[metadata]`` is skipped. The camera's name is its ``name`` (the table's key when absent).
+- EasyMocap ``intri.yml`` + ``extri.yml`` (OpenCV FileStorage): ``names``, ``K_<cam>``, ``dist_<cam>`` (or
+  ``D_``), optional ``H_<cam>``/``W_<cam>``, ``R_<cam>`` (Rodrigues) or ``Rot_<cam>`` (matrix), ``T_<cam>``
+  (metres). Give either file or the folder holding both. Without H/W the image size is the video's.
+- Qualisys ``.qca.txt`` (XML): focal lengths and principal point in 1/64 px of the sensor, the principal point
+  shifted by the video window (``fov_video``), camera centre in mm and its rotation with y and z flipped
+  against OpenCV's camera frame (``R = diag(1, -1, -1) @ M``); the distortion coefficients are taken as
+  OpenCV's (Pose2Sim divides them by 64 as well, making them ~1e-3; on the demo's keypoints both give the same
+  leave-one-out reprojection to 0.1 px, so the data cannot tell which is meant).
+- The sequence ``calibration.yaml`` and OpenCV FileStorage files: :func:`apsojax.cameras.load_calibration` (mm).
+
+Every problem raises :class:`apsojax.cameras.CalibrationError` naming the file and what is wrong.
+:func:`calibration_report` gives per camera the image size, focal lengths, the camera centre (world mm) and a
+consistency figure every rig has: the *rig centre* (the point nearest to all optical axes, in least squares),
+each camera's distance from it, how far its optical axis misses it and where it lands in the image (a
+calibration in the wrong convention puts it behind cameras or outside their images).
+:func:`reprojection_errors` adds a reprojection figure where 2D points seen by several cameras exist.
+
+**Import** (:func:`import_capture`, ``apsojax import``): videos (anything OpenCV's FFmpeg decodes) or image
+folders, one per camera, matched to the calibration's cameras by name (:func:`match_cameras`), written as a
+DATASET.md sequence folder (grey PNGs) with its calibration, its backgrounds and a report
+(``capture/report.yaml``, and ``capture/contaminated/<cam>.png``). Frames are decoded and written one at a time.
+
+**Image sizes.** apsojax's cameras share one image size per sequence (:class:`apsojax.cameras.Cameras`), so
+the import *reconciles*: every camera's frames are first brought back to the frame its calibration describes
+(a video whose size differs from the calibrated one is resized when the aspect ratio is the same, its black
+bands cut off when it is the calibrated frame scaled into a letterbox, as the Pose2Sim demo's 1080-wide videos
+of a 1088-wide calibration are; otherwise the user says how it was made: ``fit="stretch"`` or ``"crop"``),
+then scaled by ``scale`` (K scaled with it), then, when the calibrated sizes differ between cameras, padded
+with black at the right and bottom to the largest (which leaves K as it is).
+
+**Background without a plate** (:func:`median_background`): the per-pixel temporal median of at most
+``background_frames`` (50) frames sampled evenly over the whole capture (not only the frames imported, so a
+short import still gets a good plate); static bystanders are in it, as they should be. Where the person stayed
+for most of the capture the median shows him: a pixel counts as *contaminated* when fewer than half of the
+sampled frames agree with its median to within a tolerance of a few noise levels (a background seen in most
+frames is matched by them; a pixel the person covered most of the time, or a moving shadow, is not), cleaned
+of specks, closed, and with enclosed holes filled (the core of the person that never moved is enclosed by
+the parts that did). The fraction of contaminated pixels is reported per camera, and (unless ``inpaint=False``)
+they are inpainted in the plate from their surroundings, a better guess there than the person's ghost.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import shutil
+import tomllib
+import xml.etree.ElementTree as ET
+from collections.abc import Iterator, Mapping
+from collections.abc import Sequence as SequenceABC
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import yaml
+
+from .cameras import CalibrationError, Cameras, _check_camera, _read_filestorage, load_calibration
+from .sequence import Sequence, load_sequence, write_sequence
+from .yamlio import read_text
+
+__all__ = [
+    "BACKGROUND_FRAMES",
+    "Background",
+    "CameraCalibration",
+    "Calibration",
+    "CaptureError",
+    "CaptureImport",
+    "calibration_report",
+    "find_sources",
+    "format_report",
+    "import_capture",
+    "match_cameras",
+    "median_background",
+    "read_calibration",
+    "reprojection_errors",
+    "rig_geometry",
+]
+
+VIDEO_SUFFIXES = (
+    ".mp4", ".m4v", ".mov", ".avi", ".mkv", ".webm", ".mpg", ".mpeg", ".wmv", ".flv", ".ts", ".mts", ".m2ts",
+    ".mjpeg", ".mjpg", ".h264", ".h265", ".hevc", ".3gp", ".ogv",
+)  # fmt: skip
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".pgm", ".ppm", ".pnm", ".jp2")
+BACKGROUND_FRAMES = 50
+"""Default number of frames per camera the background median is taken over."""
+FIT_MODES = ("auto", "letterbox", "stretch", "crop")
+
+_SEEK_GAP = 240  # frames: a wider gap between background samples is crossed by seeking, a narrower one by decoding
+_BAND_MEAN, _BAND_P99 = 16.0, 40.0  # grey levels: a letterbox band is black (H.264 rings a little at its edge)
+
+
+class CaptureError(ValueError):
+    """A capture folder, a video or image folder, the camera names or the frame range cannot be used."""
+
+
+# ================================================================================================ calibration
+
+
+@dataclass(frozen=True, eq=False)
+class CameraCalibration:
+    """One calibrated camera as its file gives it, in apsojax's units.
+
+    - `name`: the camera's name in the file.
+    - `size`: (width, height) of the calibrated frame in pixels, or None when the file does not say (EasyMocap
+      without ``H_``/``W_``: the video's own size is used).
+    - `K` (3, 3), `dist` (5,) ``[k1, k2, p1, p2, k3]``, `R` (3, 3) world → camera, `t` (3,) mm; float64.
+    """
+
+    name: str
+    size: tuple[int, int] | None
+    K: np.ndarray
+    dist: np.ndarray
+    R: np.ndarray
+    t: np.ndarray
+
+    @property
+    def centre(self) -> np.ndarray:
+        """The camera centre in world mm, ``-R.T @ t``."""
+        return -self.R.T @ self.t
+
+    @property
+    def axis(self) -> np.ndarray:
+        """The optical axis (unit vector, world), ``R[2]``."""
+        return self.R[2]
+
+
+@dataclass(frozen=True, eq=False)
+class Calibration:
+    """The cameras of one calibration file, in file order; `format` is "toml", "easymocap", "qualisys" or
+    "opencv"."""
+
+    path: Path
+    format: str
+    cameras: tuple[CameraCalibration, ...]
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(c.name for c in self.cameras)
+
+    def __getitem__(self, name: str) -> CameraCalibration:
+        for c in self.cameras:
+            if c.name == name:
+                return c
+        raise KeyError(f"{self.path}: no camera {name!r}; the file has {list(self.names)}")
+
+
+def _camera(path: Path, name: str, K: Any, dist: Any, rot: Any, t_mm: Any, size: Any) -> CameraCalibration:
+    """One camera, every value checked (`apsojax.cameras`' checks); errors name the file."""
+    try:
+        sz = None if size is None else _size(name, size)
+        Kc, d, R, t = _check_camera(name, K, dist, rot, t_mm, sz)
+    except ValueError as e:
+        raise CalibrationError(f"{path}: {e}") from e
+    return CameraCalibration(name, sz, Kc, d, R, t)
+
+
+def _size(name: str, size: Any) -> tuple[int, int]:
+    try:
+        w, h = (float(v) for v in np.asarray(size, dtype=np.float64).ravel())
+    except (TypeError, ValueError):
+        raise ValueError(f"camera {name!r}: size must be [width, height], got {size!r:.80}") from None
+    if not (w.is_integer() and h.is_integer() and 0 < w <= 65536 and 0 < h <= 65536):
+        raise ValueError(f"camera {name!r}: size must be two positive whole numbers of pixels, got {size!r:.80}")
+    return int(w), int(h)
+
+
+def _unique(path: Path, cams: list[CameraCalibration], fmt: str) -> Calibration:
+    if not cams:
+        raise CalibrationError(f"{path}: no cameras found")
+    names = [c.name for c in cams]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise CalibrationError(f"{path}: camera name(s) {dup} given more than once")
+    return Calibration(path, fmt, tuple(cams))
+
+
+def read_toml(path: str | Path) -> Calibration:
+    """A Pose2Sim / anipose TOML calibration (see the module docstring); translations in metres become mm."""
+    path = Path(path)
+    text = read_text(path, CalibrationError, "calibration file")
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise CalibrationError(f"{path}: could not parse as TOML ({' '.join(str(e).split())})") from e
+    keys = ("matrix", "distortions", "rotation", "translation")
+    cams = []
+    for key, entry in data.items():
+        if key == "metadata" or not isinstance(entry, dict):
+            continue
+        if not any(k in entry for k in (*keys, "size")):
+            continue
+        name = entry.get("name", key)
+        if not isinstance(name, str) or not name:
+            raise CalibrationError(f"{path}: [{key}] 'name' must be a non-empty string, got {name!r:.80}")
+        missing = [k for k in keys if k not in entry]
+        if missing:
+            raise CalibrationError(f"{path}: [{key}] is missing key(s) {missing}")
+        if entry.get("fisheye", False) is True:
+            raise CalibrationError(
+                f"{path}: [{key}] is a fisheye camera (fisheye = true); apsojax models pinhole cameras with "
+                "OpenCV's [k1, k2, p1, p2, k3] distortion only"
+            )
+        try:
+            t_mm = np.asarray(entry["translation"], dtype=np.float64) * 1000.0
+        except (TypeError, ValueError):
+            raise CalibrationError(
+                f"{path}: [{key}] 'translation' must be 3 numbers (metres), got {entry['translation']!r:.80}"
+            ) from None
+        cams.append(
+            _camera(path, name, entry["matrix"], entry["distortions"], entry["rotation"], t_mm, entry.get("size"))
+        )
+    if not cams:
+        raise CalibrationError(
+            f"{path}: no camera tables found (a Pose2Sim/anipose TOML has one [camera] table per camera with "
+            "size, matrix, distortions, rotation, translation)"
+        )
+    return _unique(path, cams, "toml")
+
+
+def _easymocap_files(path: Path) -> tuple[Path, Path]:
+    if path.is_dir():
+        intri, extri = path / "intri.yml", path / "extri.yml"
+    elif "extri" in path.name:
+        extri, intri = path, path.with_name(path.name.replace("extri", "intri"))
+    else:
+        intri, extri = path, path.with_name(path.name.replace("intri", "extri"))
+    for p, what in ((intri, "intrinsics"), (extri, "extrinsics")):
+        if not p.is_file():
+            raise CalibrationError(f"{p}: EasyMocap {what} file not found (intri.yml and extri.yml go together)")
+    return intri, extri
+
+
+def read_easymocap(path: str | Path) -> Calibration:
+    """EasyMocap ``intri.yml`` + ``extri.yml``: give either file or their folder; T in metres becomes mm."""
+    intri, extri = _easymocap_files(Path(path))
+    idata, edata = _read_filestorage(intri), _read_filestorage(extri)
+    names = idata.get("names")
+    if names is None:
+        names = [k[2:] for k in idata if k.startswith("K_")]
+    if not isinstance(names, list) or not names or not all(isinstance(n, str) and n for n in names):
+        raise CalibrationError(f"{intri}: 'names' must be a list of camera names, got {names!r:.80}")
+    cams = []
+    for n in names:
+
+        def get(data, file, *keys, required=True):
+            for k in keys:
+                if data.get(k) is not None:
+                    return data[k]
+            if required:
+                raise CalibrationError(f"{file}: camera {n!r} is missing key {keys[0]!r}")
+            return None
+
+        K = get(idata, intri, f"K_{n}")
+        dist = get(idata, intri, f"dist_{n}", f"D_{n}")
+        h, w = get(idata, intri, f"H_{n}", required=False), get(idata, intri, f"W_{n}", required=False)
+        size = None if h is None or w is None or int(h) <= 0 or int(w) <= 0 else (w, h)
+        rot = get(edata, extri, f"Rot_{n}", f"R_{n}")
+        T = get(edata, extri, f"T_{n}")
+        try:
+            t_mm = np.asarray(T, dtype=np.float64).reshape(-1) * 1000.0
+        except (TypeError, ValueError):
+            raise CalibrationError(f"{extri}: camera {n!r}: T_{n} must be 3 numbers (metres)") from None
+        cams.append(_camera(intri, n, K, dist, rot, t_mm, size))
+    return _unique(intri, cams, "easymocap")
+
+
+def read_qualisys(path: str | Path) -> Calibration:
+    """A Qualisys ``.qca.txt`` calibration export (see the module docstring)."""
+    path = Path(path)
+    text = read_text(path, CalibrationError, "calibration file")
+    try:
+        root = ET.fromstring(text.encode("utf-8"))
+    except ET.ParseError as e:
+        raise CalibrationError(f"{path}: could not parse as Qualisys XML ({e})") from e
+    cams = []
+    for i, cam in enumerate(root.findall("cameras/camera")):
+        name = cam.get("serial") or f"cam{i + 1}"
+        if cam.get("active", "1") == "0":
+            continue
+        if cam.get("viewrotation", "0") not in ("0", "0.0"):
+            raise CalibrationError(
+                f"{path}: camera {name!r} has viewrotation {cam.get('viewrotation')}; rotated views are not supported"
+            )
+        tr, it, fov = cam.find("transform"), cam.find("intrinsic"), cam.find("fov_video")
+        if tr is None or it is None or fov is None:
+            raise CalibrationError(f"{path}: camera {name!r} lacks a transform, intrinsic or fov_video element")
+        try:
+            M = np.array([[float(tr.attrib[f"r{r}{c}"]) for c in (1, 2, 3)] for r in (1, 2, 3)])
+            C = np.array([float(tr.attrib[a]) for a in "xyz"])
+            left, top = float(fov.attrib["left"]), float(fov.attrib["top"])
+            w, h = float(fov.attrib["right"]) - left + 1, float(fov.attrib["bottom"]) - top + 1
+            res = cam.get("video_resolution")
+            f = 1.0 if res in (None, "N/A", "") else int(res.rstrip("p")) / 1080.0
+            fu, fv = float(it.attrib["focalLengthU"]) / 64, float(it.attrib["focalLengthV"]) / 64
+            cu, cv = float(it.attrib["centerPointU"]) / 64 - left, float(it.attrib["centerPointV"]) / 64 - top
+            skew = float(it.attrib.get("skew", 0.0))
+            dist = [float(it.attrib.get(k, 0.0)) for k in ("radialDistortion1", "radialDistortion2")]
+            dist += [float(it.attrib.get(k, 0.0)) for k in ("tangentalDistortion1", "tangentalDistortion2")]
+            dist += [float(it.attrib.get("radialDistortion3", 0.0))]
+        except (KeyError, ValueError) as e:
+            raise CalibrationError(f"{path}: camera {name!r}: missing or unreadable attribute ({e})") from e
+        K = np.array([[fu * f, skew, cu * f], [0.0, fv * f, cv * f], [0.0, 0.0, 1.0]])
+        R = np.diag([1.0, -1.0, -1.0]) @ M
+        cams.append(_camera(path, name, K, dist, R, -R @ C, (round(w * f), round(h * f))))
+    if not cams:
+        raise CalibrationError(f"{path}: no active cameras found (expected <cameras><camera ...> elements)")
+    return _unique(path, cams, "qualisys")
+
+
+def _from_cameras(path: Path, cams: Cameras) -> Calibration:
+    K, d, R, t = (np.asarray(a, dtype=np.float64) for a in (cams.K, cams.dist, cams.R, cams.t))
+    out = [CameraCalibration(n, cams.image_size, K[i], d[i], R[i], t[i]) for i, n in enumerate(cams.names)]
+    return Calibration(path, "opencv", tuple(out))
+
+
+def read_calibration(path: str | Path, format: str | None = None) -> Calibration:
+    """Read a calibration file of any supported format (module docstring); `format` forces one of "toml",
+    "easymocap", "qualisys", "opencv" (default: told apart by the name, then the content)."""
+    path = Path(path)
+    readers = {"toml": read_toml, "easymocap": read_easymocap, "qualisys": read_qualisys}
+    if format is not None:
+        if format == "opencv":
+            return _from_cameras(path, load_calibration(path))
+        if format not in readers:
+            raise ValueError(f"format must be one of toml, easymocap, qualisys, opencv, got {format!r}")
+        return readers[format](path)
+    if path.is_dir():
+        if (path / "intri.yml").exists() or (path / "extri.yml").exists():
+            return read_easymocap(path)
+        raise CalibrationError(f"{path}: a folder; give a calibration file (or a folder with intri.yml and extri.yml)")
+    if not path.exists():
+        raise CalibrationError(f"{path}: calibration file not found")
+    name = path.name.lower()
+    if name.endswith(".toml"):
+        return read_toml(path)
+    if name.endswith(".qca.txt") or name.endswith(".qca"):
+        return read_qualisys(path)
+    if re.fullmatch(r"(intri|extri)\w*\.(yml|yaml|xml)", name):
+        return read_easymocap(path)
+    text = read_text(path, CalibrationError, "calibration file")
+    head = text.lstrip()[:2000]
+    if "<calibration" in head and "<cameras" in text:
+        return read_qualisys(path)
+    if re.search(r"^\s*\[[^\]]+\]\s*$", text, re.M) and re.search(r"^\s*matrix\s*=", text, re.M):
+        return read_toml(path)
+    if head.startswith("%YAML") and re.search(r"^names\s*:", text, re.M) and re.search(r"^K_\S+\s*:", text, re.M):
+        return read_easymocap(path)
+    return _from_cameras(path, load_calibration(path))
+
+
+# ------------------------------------------------------------------------------------------------ report
+
+
+def rig_geometry(cams: SequenceABC[CameraCalibration]) -> dict[str, Any]:
+    """What the cameras say about the rig, from the calibration alone.
+
+    - `centre`: the point nearest to all optical axes in least squares (world mm), the middle of what the rig
+      looks at; None with one camera or (nearly) parallel axes.
+    - `up`: the mean of the cameras' image-up directions (``-R[1]``, world), unit; `up_axis`: the world axis
+      (e.g. ``[0, 0, 1]``) within 30° of it, else None; `up_angle_deg`: the angle between them.
+    """
+    cams = list(cams)
+    out: dict[str, Any] = {"centre": None}
+    if len(cams) >= 2:
+        A, b = np.zeros((3, 3)), np.zeros(3)
+        for c in cams:
+            P = np.eye(3) - np.outer(c.axis, c.axis)
+            A += P
+            b += P @ c.centre
+        if np.linalg.cond(A) < 1e6:
+            out["centre"] = np.linalg.solve(A, b)
+    up = np.mean([-c.R[1] for c in cams], axis=0)
+    up = up / max(np.linalg.norm(up), 1e-12)
+    k = int(np.argmax(np.abs(up)))
+    axis = np.zeros(3)
+    axis[k] = np.sign(up[k])
+    angle = math.degrees(math.acos(min(1.0, abs(float(up[k])))))
+    out.update(up=up, up_axis=axis if angle <= 30.0 else None, up_angle_deg=angle)
+    return out
+
+
+def _project(c: CameraCalibration, X: np.ndarray) -> np.ndarray:
+    rvec = cv2.Rodrigues(c.R)[0]
+    uv, _ = cv2.projectPoints(np.asarray(X, np.float64).reshape(-1, 1, 3), rvec, c.t, c.K, c.dist)
+    return uv.reshape(-1, 2)
+
+
+def calibration_report(calib: Calibration | SequenceABC[CameraCalibration]) -> list[dict[str, Any]]:
+    """Per camera: `camera`, `size`, `fx`, `fy`, `cx`, `cy`, `centre_mm` (world), and against the rig centre
+    (:func:`rig_geometry`): `rig_distance_mm` (camera centre to rig centre), `axis_miss_mm` (how far the optical
+    axis passes from it), `rig_depth_mm` (its depth in the camera: negative is behind) and `rig_centre_px`
+    (where it projects, in pixels of the calibrated frame; a consistent calibration puts it inside every image).
+    Plain Python values."""
+    cams = list(calib.cameras if isinstance(calib, Calibration) else calib)
+    centre = rig_geometry(cams)["centre"]
+    rows = []
+    for c in cams:
+        row: dict[str, Any] = {
+            "camera": c.name,
+            "size": list(c.size) if c.size is not None else None,
+            "fx": float(c.K[0, 0]),
+            "fy": float(c.K[1, 1]),
+            "cx": float(c.K[0, 2]),
+            "cy": float(c.K[1, 2]),
+            "centre_mm": [float(v) for v in c.centre],
+        }
+        if centre is not None:
+            d = centre - c.centre
+            along = float(d @ c.axis)
+            row["rig_distance_mm"] = float(np.linalg.norm(d))
+            row["axis_miss_mm"] = float(np.linalg.norm(d - along * c.axis))
+            row["rig_depth_mm"] = float((c.R @ centre + c.t)[2])
+            row["rig_centre_px"] = [float(v) for v in _project(c, centre)[0]] if row["rig_depth_mm"] > 0 else None
+        rows.append(row)
+    return rows
+
+
+def _undistort(c: CameraCalibration, uv: np.ndarray) -> np.ndarray:
+    return cv2.undistortPoints(np.asarray(uv, np.float64).reshape(-1, 1, 2), c.K, c.dist).reshape(-1, 2)
+
+
+def _triangulate(cams: list[CameraCalibration], xn: np.ndarray, seen: np.ndarray) -> np.ndarray:
+    """DLT of normalised points: `xn` (C, N, 2), `seen` (C, N) → (N, 3) world, NaN with fewer than 2 views."""
+    N = xn.shape[1]
+    P = np.stack([np.hstack([c.R, c.t[:, None]]) for c in cams])  # (C, 3, 4)
+    X = np.full((N, 3), np.nan)
+    for j in range(N):
+        rows = [r for i in np.flatnonzero(seen[:, j]) for r in (xn[i, j, 0] * P[i, 2] - P[i, 0],
+                                                                 xn[i, j, 1] * P[i, 2] - P[i, 1])]  # fmt: skip
+        if len(rows) >= 4:
+            A = np.stack(rows)
+            A = A / np.linalg.norm(A[:, :3], axis=1, keepdims=True).clip(1e-12)
+            v = np.linalg.svd(A)[2][-1]
+            if abs(v[3]) > 1e-12:
+                X[j] = v[:3] / v[3]
+    return X
+
+
+def reprojection_errors(
+    calib: Calibration | SequenceABC[CameraCalibration], points: Mapping[str, np.ndarray], *, leave_one_out=True
+) -> dict[str, dict[str, float]]:
+    """How well the calibration explains 2D points seen by several cameras (e.g. detected keypoints).
+
+    `points` maps camera names to arrays (N, 2) of pixel coordinates in the calibrated frame, the same N points
+    (e.g. frames x keypoints, flattened) for every camera, NaN where a camera does not see one. Each point is
+    triangulated (DLT on undistorted coordinates) and reprojected; with `leave_one_out` (default) a camera's
+    error is measured on points triangulated from the *other* cameras (at least 2), so that it is not hidden by
+    its own vote. Returns per camera `median_px`, `p90_px` and `points` (how many entered).
+    """
+    cams = [c for c in (calib.cameras if isinstance(calib, Calibration) else calib) if c.name in points]
+    if len(cams) < (3 if leave_one_out else 2):
+        raise ValueError(f"reprojection needs {3 if leave_one_out else 2}+ cameras with points, got {len(cams)}")
+    uv = np.stack([np.asarray(points[c.name], np.float64).reshape(-1, 2) for c in cams])
+    seen = np.isfinite(uv).all(axis=2)
+    xn = np.stack([_undistort(c, np.where(seen[i, :, None], uv[i], 0.0)) for i, c in enumerate(cams)])
+    out = {}
+    X_all = None if leave_one_out else _triangulate(cams, xn, seen)
+    for i, c in enumerate(cams):
+        if leave_one_out:
+            others = seen.copy()
+            others[i] = False
+            X = _triangulate(cams, xn, others)
+        else:
+            X = X_all
+        ok = seen[i] & np.isfinite(X).all(axis=1)
+        ok[ok] &= (c.R @ X[ok].T + c.t[:, None])[2] > 0
+        err = np.linalg.norm(_project(c, X[ok]) - uv[i, ok], axis=1) if ok.any() else np.zeros(0)
+        out[c.name] = {
+            "median_px": float(np.median(err)) if err.size else float("nan"),
+            "p90_px": float(np.percentile(err, 90)) if err.size else float("nan"),
+            "points": int(err.size),
+        }
+    return out
+
+
+# ================================================================================================ sources
+
+
+def _natural(s: str) -> list:
+    return [int(p) if p.isdigit() else p.lower() for p in re.split(r"(\d+)", s)]
+
+
+@dataclass(eq=False)
+class _Source:
+    """One camera's frames: a video file or a folder of images. Frames come out grey (H, W) uint8."""
+
+    name: str
+    path: Path
+    kind: str  # "video" or "images"
+    files: list[Path] = field(default_factory=list)
+    size: tuple[int, int] = (0, 0)
+    fps: float | None = None
+    count: int | None = None
+    first: np.ndarray | None = None  # frame 0, grey, read by the probe
+
+    def probe(self) -> None:
+        if self.kind == "images":
+            self.first = self._read_image(self.files[0])
+            self.count = len(self.files)
+        else:
+            cap = self._open()
+            try:
+                n = cap.get(cv2.CAP_PROP_FRAME_COUNT)
+                fps = cap.get(cv2.CAP_PROP_FPS)
+                ok, frame = cap.read()
+            finally:
+                cap.release()
+            if not ok or frame is None:
+                raise CaptureError(f"{self.path}: OpenCV opened the video but could not decode its first frame")
+            self.first = _grey(frame)
+            self.count = int(n) if math.isfinite(n) and n >= 1 else None
+            self.fps = float(fps) if math.isfinite(fps) and 0 < fps <= 10_000 else None
+        h, w = self.first.shape
+        self.size = (w, h)
+
+    def _open(self) -> cv2.VideoCapture:
+        cap = cv2.VideoCapture(str(self.path))
+        if not cap.isOpened():
+            raise CaptureError(f"{self.path}: could not open as a video (OpenCV's FFmpeg cannot decode it)")
+        return cap
+
+    def _read_image(self, p: Path) -> np.ndarray:
+        img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+        if img is None:
+            raise CaptureError(f"{p}: could not read as an image")
+        if img.dtype == np.uint16:
+            img = (img // 257).astype(np.uint8)
+        elif img.dtype != np.uint8:
+            raise CaptureError(f"{p}: expected 8- or 16-bit pixels, got {img.dtype}")
+        g = _grey(img)
+        if self.first is not None and g.shape != self.first.shape:
+            raise CaptureError(
+                f"{p}: image is {g.shape[1]}x{g.shape[0]} but {self.files[0].name} of camera {self.name!r} is "
+                f"{self.first.shape[1]}x{self.first.shape[0]}: a camera's images must share one size"
+            )
+        return g
+
+    def _check(self, g: np.ndarray, index: int) -> np.ndarray:
+        if g.shape != self.first.shape:
+            raise CaptureError(
+                f"{self.path}: frame {index} is {g.shape[1]}x{g.shape[0]}, frame 0 is {self.size[0]}x{self.size[1]}"
+            )
+        return g
+
+    def frames(self, start: int = 0) -> Iterator[np.ndarray]:
+        """Frames from `start` on, one at a time, until the source ends. Videos are decoded from their start
+        (frames before `start` decoded and dropped), so that every camera's frame i is its i-th decoded frame."""
+        if self.kind == "images":
+            for p in self.files[start:]:
+                yield self._read_image(p)
+            return
+        cap = self._open()
+        try:
+            for i in range(start):
+                if not cap.grab():
+                    return
+            i = start
+            while True:
+                ok, frame = cap.read()
+                if not ok or frame is None:
+                    return
+                yield self._check(_grey(frame), i)
+                i += 1
+        finally:
+            cap.release()
+
+    def samples(self, indices: list[int]) -> Iterator[tuple[int, np.ndarray]]:
+        """Frames at sorted `indices` (for the background; a frame off by one after a seek does no harm):
+        gaps up to `_SEEK_GAP` frames decoded through, wider ones sought."""
+        if self.kind == "images":
+            for i in indices:
+                yield i, self._read_image(self.files[i])
+            return
+        cap = self._open()
+        try:
+            pos = 0
+            for i in indices:
+                if i - pos > _SEEK_GAP:
+                    cap.set(cv2.CAP_PROP_POS_FRAMES, i)
+                else:
+                    while pos < i and cap.grab():
+                        pos += 1
+                    if pos < i:
+                        return
+                ok, frame = cap.read()
+                if not ok or frame is None:
+                    return
+                pos = i + 1
+                yield i, self._check(_grey(frame), i)
+        finally:
+            cap.release()
+
+
+def _grey(img: np.ndarray) -> np.ndarray:
+    if img.ndim == 2:
+        return img
+    if img.shape[2] == 1:
+        return img[:, :, 0]
+    return cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY)
+
+
+def find_sources(folder: str | Path) -> dict[str, _Source]:
+    """The cameras' sources in `folder`: each video file (by suffix: .mp4, .avi, .mov, .mkv, ...) and each
+    sub-folder holding image files (.png, .jpg, ...; in natural name order), named by its stem / folder name."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise CaptureError(f"{folder}: videos folder not found" if not folder.exists() else f"{folder}: not a folder")
+    found: dict[str, _Source] = {}
+    for p in sorted(folder.iterdir(), key=lambda q: _natural(q.name)):
+        if p.name.startswith("."):
+            continue
+        if p.is_file() and p.suffix.lower() in VIDEO_SUFFIXES:
+            src = _Source(p.stem, p, "video")
+        elif p.is_dir():
+            files = sorted(
+                (q for q in p.iterdir() if q.is_file() and q.suffix.lower() in IMAGE_SUFFIXES and q.name[0] != "."),
+                key=lambda q: _natural(q.name),
+            )
+            if not files:
+                continue
+            src = _Source(p.name, p, "images", files)
+        else:
+            continue
+        if src.name in found:
+            raise CaptureError(f"{folder}: camera {src.name!r} twice: {found[src.name].path.name} and {p.name}")
+        found[src.name] = src
+    if not found:
+        raise CaptureError(
+            f"{folder}: no videos ({', '.join(VIDEO_SUFFIXES[:6])}, ...) or image folders found (one per camera)"
+        )
+    return found
+
+
+def _digits(s: str) -> tuple[int, ...]:
+    return tuple(int(d) for d in re.findall(r"\d+", s))
+
+
+def _contains(hay: str, needle: str) -> bool:
+    """`needle` in `hay` (lower case) not continued by further digits on a side where needle has a digit."""
+    for m in re.finditer(re.escape(needle), hay):
+        a, b = m.start(), m.end()
+        if needle[0].isdigit() and a > 0 and hay[a - 1].isdigit():
+            continue
+        if needle[-1].isdigit() and b < len(hay) and hay[b].isdigit():
+            continue
+        return True
+    return False
+
+
+def _match_level(src: str, cal: str) -> int:
+    """How well a source name matches a calibration name: 4 equal, 3 equal ignoring case and separators,
+    2 one inside the other, 1 the same numbers, 0 the same last number, -1 no match."""
+    s, c = src.lower(), cal.lower()
+    if src == cal:
+        return 4
+    if re.sub(r"[\W_]+", "", s) == re.sub(r"[\W_]+", "", c):
+        return 3
+    if _contains(c, s) or _contains(s, c):
+        return 2
+    ds, dc = _digits(s), _digits(c)
+    if ds and ds == dc:
+        return 1
+    if ds and dc and ds[-1] == dc[-1]:
+        return 0
+    return -1
+
+
+def match_cameras(
+    sources: SequenceABC[str],
+    calibration: SequenceABC[str],
+    given: Mapping[str, str] | SequenceABC[str] | None = None,
+    *,
+    where: str = "the calibration",
+) -> dict[str, str]:
+    """Pair source names (video stems, image folders) with calibration camera names; returns {source: calib}
+    in the order of `given` (else of `sources`).
+
+    `given` may list sources to use (``"cam01"``), pairs (``"cam01=int_cam01_img"``, or a mapping), or both;
+    unpaired ones are matched by name: equal, equal ignoring case and separators, one inside the other
+    (``cam01`` in ``int_cam01_img``; ``cam1`` not in ``cam10``), the same numbers (``cam1`` ↔ ``camera_01``), the
+    same last number. Each source takes its best-matching calibration camera; a tie, a source without a match
+    or two sources taking one camera raise `CaptureError` naming them. `where` names the calibration file.
+    """
+    sources, calibration = list(sources), list(calibration)
+    pairs: dict[str, str | None] = {}
+    if given is None:
+        pairs = {s: None for s in sources}
+    else:
+        items = (
+            given.items()
+            if isinstance(given, Mapping)
+            else [tuple(g.split("=", 1)) if "=" in g else (g, None) for g in given]
+        )
+        for s, c in items:
+            s = s.strip()
+            if s not in sources:
+                raise CaptureError(
+                    f"camera {s!r} was asked for, but there is no video or image folder {s!r} (found {sources})"
+                )
+            if c is not None and c.strip() not in calibration:
+                raise CaptureError(f"{where}: has no camera {c.strip()!r} (asked for by {s}={c}); it has {calibration}")
+            if s in pairs:
+                raise CaptureError(f"camera {s!r} is given twice")
+            pairs[s] = None if c is None else c.strip()
+        if not pairs:
+            raise CaptureError("no cameras given")
+    for s, c in pairs.items():
+        if c is not None:
+            continue
+        levels = {cal: _match_level(s, cal) for cal in calibration}
+        best = max(levels.values(), default=-1)
+        if best < 0:
+            raise CaptureError(
+                f"{where}: no camera matches {s!r} (cameras: {calibration}); pair them with --cameras {s}=NAME"
+            )
+        tied = [cal for cal, lv in levels.items() if lv == best]
+        if len(tied) > 1:
+            raise CaptureError(
+                f"{where}: {s!r} matches several cameras equally well: {tied}; pair them with --cameras {s}=NAME"
+            )
+        pairs[s] = tied[0]
+    taken: dict[str, str] = {}
+    for s, c in pairs.items():
+        if c in taken:
+            raise CaptureError(
+                f"{where}: camera {c!r} matched by both {taken[c]!r} and {s!r}; pair them with --cameras SRC=NAME"
+            )
+        taken[c] = s
+    return {s: c for s, c in pairs.items() if c is not None}
+
+
+# ================================================================================================ geometry
+
+
+@dataclass(frozen=True)
+class _Fit:
+    """How a source frame maps onto the calibrated frame: the box `src` (x0, y0, x1, y1) of the source's
+    pixels covers the box `dst` of the calibrated frame's (pixel edges); the rest of that frame is black."""
+
+    mode: str
+    src: tuple[int, int, int, int]
+    dst: tuple[int, int, int, int]
+
+    def describe(self, size: tuple[int, int]) -> str:
+        x0, y0, x1, y1 = self.src
+        if self.mode == "same":
+            return "as calibrated"
+        if self.mode == "letterbox":
+            bands = [f"{a} px {side}" for a, side in ((x0, "left"), (size[0] - x1, "right"), (y0, "top"),
+                                                       (size[1] - y1, "bottom")) if a]  # fmt: skip
+            return f"letterbox: {', '.join(bands)} bands cut"
+        if self.mode == "crop":
+            return "crop: padded back at the right/bottom"
+        return f"{self.mode}: resized"
+
+    def bands(self, size: tuple[int, int]) -> list[tuple[slice, slice]]:
+        w, h = size
+        x0, y0, x1, y1 = self.src
+        boxes = [(slice(0, h), slice(0, x0)), (slice(0, h), slice(x1, w)), (slice(0, y0), slice(0, w)),
+                 (slice(y1, h), slice(0, w))]  # fmt: skip
+        return [b for b in boxes if b[0].stop > b[0].start and b[1].stop > b[1].start]
+
+
+def _plan_fit(src: _Source, cal: tuple[int, int], fit: str, where: str) -> _Fit:
+    (w, h), (W, H) = src.size, cal
+    full = (0, 0, w, h)
+    if (w, h) == (W, H):
+        return _Fit("same", full, (0, 0, W, H))
+    sx, sy = w / W, h / H
+    if fit == "stretch" or (fit == "auto" and abs(sx - sy) * max(W, H) < 1.0):
+        return _Fit("stretch" if fit == "stretch" else "resize", full, (0, 0, W, H))
+    if fit == "crop":
+        if w > W or h > H:
+            raise CaptureError(
+                f"{src.path}: fit 'crop' needs frames no larger than the calibrated {W}x{H}, got {w}x{h}"
+            )
+        return _Fit("crop", full, (0, 0, w, h))
+    s = min(sx, sy)
+    cw, ch = min(w, round(W * s)), min(h, round(H * s))
+    ox, oy = (w - cw) // 2, (h - ch) // 2
+    box = _Fit("letterbox", (ox, oy, ox + cw, oy + ch), (0, 0, W, H))
+    if fit == "auto" and not _black_bands(src.first, box):
+        raise CaptureError(
+            f"{src.path}: frames are {w}x{h} but {where} calibrates camera {src.name!r} at {W}x{H}, another aspect "
+            "ratio, and they show no letterbox's black bands; say how the video was made from the calibrated "
+            "frame: fit 'stretch' (resized), 'crop' (cut at the right/bottom) or 'letterbox' (--fit)"
+        )
+    return box
+
+
+def _black_bands(frame: np.ndarray, fit: _Fit) -> bool:
+    h, w = frame.shape
+    bands = fit.bands((w, h))
+    if not bands:
+        return False
+    x0, y0, x1, y1 = fit.src
+    band = np.concatenate([frame[b].ravel() for b in bands])
+    inside = frame[y0:y1, x0:x1]
+    return (
+        float(band.mean()) <= _BAND_MEAN
+        and float(np.percentile(band, 99)) <= _BAND_P99
+        and float(inside.mean()) >= float(band.mean()) + 8.0
+    )
+
+
+@dataclass(frozen=True)
+class _Target:
+    """Calibrated frame → output: scaled by (sx, sy) into the top-left of a (width, height) canvas."""
+
+    fit: _Fit
+    sx: float
+    sy: float
+    canvas: tuple[int, int]
+    box: tuple[int, int, int, int]  # where the source box lands, output pixels
+
+    def __call__(self, grey: np.ndarray) -> np.ndarray:
+        x0, y0, x1, y1 = self.fit.src
+        u0, v0, u1, v1 = self.box
+        crop = grey[y0:y1, x0:x1]
+        size = (u1 - u0, v1 - v0)
+        if (crop.shape[1], crop.shape[0]) != size:
+            shrink = size[0] * size[1] < crop.shape[0] * crop.shape[1]
+            crop = cv2.resize(crop, size, interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+        if self.box == (0, 0, *self.canvas):
+            return np.ascontiguousarray(crop)
+        out = np.zeros(self.canvas[::-1], np.uint8)
+        out[v0:v1, u0:u1] = crop
+        return out
+
+
+def _scaled_K(K: np.ndarray, sx: float, sy: float) -> np.ndarray:
+    """K of the calibrated frame resized by (sx, sy) (pixel centres at integers: u' = (u + 0.5) sx - 0.5)."""
+    K2 = K.copy()
+    K2[0, 0] *= sx
+    K2[0, 1] *= sx
+    K2[1, 1] *= sy
+    K2[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
+    K2[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
+    return K2
+
+
+# ================================================================================================ background
+
+
+@dataclass(frozen=True, eq=False)
+class Background:
+    """A background plate estimated from the capture.
+
+    - `plate`: (H, W) uint8, the plate to subtract: `median`, its contaminated pixels inpainted from their
+      surroundings (OpenCV's Telea inpainting) unless asked not to.
+    - `median`: (H, W) uint8, the per-pixel temporal median of the samples.
+    - `support`: (H, W) float32, the fraction of samples within `tolerance` grey levels of the median.
+    - `contaminated`: (H, W) bool, where the median may show the person (module docstring: support below
+      one half, cleaned, closed, enclosed holes filled).
+    - `tolerance`: grey levels, `max(8, 4 noise)` unless given; `noise`: the robust noise level (1.4826 MAD of
+      the samples' differences from the plate); `frames`: the number of samples.
+    """
+
+    plate: np.ndarray
+    median: np.ndarray
+    support: np.ndarray
+    contaminated: np.ndarray
+    tolerance: float
+    noise: float
+    frames: int
+
+    @property
+    def fraction(self) -> float:
+        """The fraction of the image's pixels that are contaminated."""
+        return float(self.contaminated.mean())
+
+
+def median_background(
+    samples: np.ndarray | SequenceABC[np.ndarray],
+    *,
+    tolerance: float | None = None,
+    min_support: float = 0.5,
+    inpaint: bool = True,
+) -> Background:
+    """The median plate of one camera's sampled frames (T, H, W) uint8 grey, and where it may show the person.
+
+    A pixel's plate is contaminated when fewer than `min_support` of the samples lie within `tolerance` of its
+    median (a background visible in most samples is matched by most of them, within the noise); the raw mask
+    is opened (specks), closed and its enclosed holes up to 2% of the image are filled (a part of the person that
+    never moved, inside parts that did). With `inpaint` (default) the contaminated pixels of the plate, grown by
+    a few pixels, are inpainted from their surroundings: a guess of the hidden background, smooth, which the person
+    differs from more often than from his own ghost in the median (on the Pose2Sim demo at half resolution, the
+    share of the keypoint skeleton's pixels that background subtraction finds rises from 0.24-0.42 to 0.30-0.59
+    per camera, with fewer false pixels away from him). Memory: the samples and a few (H, W) arrays, in row
+    strips.
+    """
+    s = np.asarray(samples) if not isinstance(samples, np.ndarray) else samples
+    if s.ndim != 3 or s.dtype != np.uint8 or s.shape[0] == 0:
+        raise ValueError(f"samples must be a (T, H, W) uint8 stack with T >= 1, got {s.shape} {s.dtype}")
+    T, H, W = s.shape
+    plate = np.empty((H, W), np.uint8)
+    strip = max(1, (1 << 22) // max(1, T * W))  # rows per strip: ~4 M samples at a time
+    for r in range(0, H, strip):
+        plate[r : r + strip] = np.rint(np.median(s[:, r : r + strip], axis=0)).astype(np.uint8)
+    step = max(1, int(math.sqrt(H * W / 250_000)))  # the noise from a grid of ~250k pixels per sample
+    d = np.abs(s[:, ::step, ::step].astype(np.int16) - plate[None, ::step, ::step].astype(np.int16))
+    noise = max(1.0, 1.4826 * float(np.median(d)))
+    tol = float(tolerance) if tolerance is not None else max(8.0, 4.0 * noise)
+    support = np.empty((H, W), np.float32)
+    for r in range(0, H, strip):
+        d = np.abs(s[:, r : r + strip].astype(np.int16) - plate[None, r : r + strip].astype(np.int16))
+        support[r : r + strip] = (d <= tol).mean(axis=0)
+    raw = np.where(support < min_support, 255, 0).astype(np.uint8)
+    k = max(3, round(0.01 * math.hypot(W, H))) | 1
+    mask = cv2.morphologyEx(raw, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3)))
+    mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+    mask = _fill_holes(mask, int(0.02 * H * W))
+    filled = plate
+    if inpaint and mask.any():
+        r = max(3, round(0.005 * math.hypot(W, H)))
+        grown = cv2.dilate(mask, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * (r // 2) + 1,) * 2))
+        filled = cv2.inpaint(plate, grown, r, cv2.INPAINT_TELEA)
+    return Background(filled, plate, support, mask > 0, tol, noise, T)
+
+
+def _fill_holes(mask: np.ndarray, max_area: int) -> np.ndarray:
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(cv2.bitwise_not(mask), connectivity=4)
+    if n <= 1:
+        return mask
+    h, w = mask.shape
+    x, y, bw, bh, area = stats[:, 0], stats[:, 1], stats[:, 2], stats[:, 3], stats[:, 4]
+    hole = (x > 0) & (y > 0) & (x + bw < w) & (y + bh < h) & (area <= max_area)
+    hole[0] = False
+    return np.where(hole[labels], 255, mask).astype(np.uint8)
+
+
+def _background_samples(s: _Source, tgt: _Target, n: int, check: bool) -> tuple[list[np.ndarray], int]:
+    """At most `n` frames of `s`, evenly spread over all of it, made output frames by `tgt`; and how many of
+    them fail the letterbox's black-band test (when `check`). A source of unknown length is decoded through,
+    keeping every k-th frame, k doubled (and every other kept frame dropped) whenever 2n are kept."""
+    kept: list[np.ndarray] = []
+    bad = 0
+    if s.count is not None:
+        for _, g in s.samples(_sample_indices(s.count, n)):
+            bad += check and not _black_bands(g, tgt.fit)
+            kept.append(tgt(g))
+        return kept, bad
+    k, fails = 1, []
+    for i, g in enumerate(s.frames(0)):
+        if i % k:
+            continue
+        fails.append(check and not _black_bands(g, tgt.fit))
+        kept.append(tgt(g))
+        if len(kept) >= 2 * n:
+            kept, fails, k = kept[::2], fails[::2], 2 * k
+    pick = _sample_indices(len(kept), n)
+    return [kept[i] for i in pick], sum(fails[i] for i in pick)
+
+
+def _sample_indices(count: int, n: int) -> list[int]:
+    if count <= n:
+        return list(range(count))
+    return sorted({int(round(v)) for v in np.linspace(0, count - 1, n)})
+
+
+# ================================================================================================ import
+
+
+@dataclass(eq=False)
+class CaptureImport:
+    """What :func:`import_capture` did: the `sequence` written, per camera a report row (`cameras`: the
+    calibration figures of :func:`calibration_report` and `source`, `source_size`, `fit`, `output_size`,
+    `frames`, `contaminated`), `rig` (:func:`rig_geometry`, lists) and `notes`."""
+
+    sequence: Sequence
+    cameras: list[dict[str, Any]]
+    rig: dict[str, Any]
+    notes: list[str]
+
+    def report(self) -> str:
+        return format_report(self.cameras, self.rig, self.notes)
+
+
+def format_report(rows: list[dict[str, Any]], rig: dict[str, Any] | None = None, notes=()) -> str:
+    """The per-camera report as a text table (the rows of :func:`calibration_report`, or of an import)."""
+
+    def f(v, fmt):
+        return "-" if v is None else format(v, fmt)
+
+    head = ["camera", "source", "calibrated", "fx / fy px", "centre (world mm)", "to rig mm", "axis miss mm",
+            "rig centre px", "fit", "output", "contaminated"]  # fmt: skip
+    table = []
+    for r in rows:
+        size = r.get("size")
+        px = r.get("rig_centre_px")
+        table.append([
+            r["camera"] + (f" = {r['calibration']}" if r.get("calibration") not in (None, r["camera"]) else ""),
+            r.get("source", "-") + (" {}x{}".format(*r["source_size"]) if r.get("source_size") else ""),
+            "{}x{}".format(*size) if size else "-",
+            f"{r['fx']:.1f} / {r['fy']:.1f}",
+            "({:.0f}, {:.0f}, {:.0f})".format(*r["centre_mm"]),
+            f(r.get("rig_distance_mm"), ".0f"),
+            f(r.get("axis_miss_mm"), ".0f"),
+            "behind" if "rig_depth_mm" in r and px is None else ("-" if px is None else f"({px[0]:.0f}, {px[1]:.0f})"),
+            r.get("fit", "-"),
+            "{}x{}".format(*r["output_size"]) if r.get("output_size") else "-",
+            f(r.get("contaminated"), ".1%"),
+        ])  # fmt: skip
+    keep = [i for i in range(len(head)) if any(row[i] != "-" for row in table)]
+    widths = [max(len(head[i]), *(len(row[i]) for row in table)) for i in keep]
+    lines = ["  ".join(head[i].ljust(w) for i, w in zip(keep, widths))]
+    lines += ["  ".join(row[i].ljust(w) for i, w in zip(keep, widths)) for row in table]
+    if rig:
+        c, up = rig.get("centre"), rig.get("up")
+        if c is not None:
+            lines.append("rig centre (nearest point to the optical axes): ({:.0f}, {:.0f}, {:.0f}) mm".format(*c))
+        if up is not None:
+            angle = rig.get("up_angle_deg", float("nan"))
+            lines.append(
+                "up (the cameras' mean image-up): ({:.2f}, {:.2f}, {:.2f}), ".format(*up)
+                + f"{angle:.1f} deg from the nearest world axis"
+            )
+    lines += [f"note: {n}" for n in notes]
+    return "\n".join(lines)
+
+
+def _frames_arg(frames: Any) -> tuple[int, int | None]:
+    if frames is None:
+        return 0, None
+    if isinstance(frames, str):
+        parts = frames.split(":")
+        try:
+            if len(parts) != 2:
+                raise ValueError
+            a = int(parts[0]) if parts[0].strip() else 0
+            b = int(parts[1]) if parts[1].strip() else None
+        except ValueError:
+            raise CaptureError(f"frames must be A:B (e.g. 0:100; either may be left out), got {frames!r}") from None
+    elif isinstance(frames, range | slice):
+        if (frames.step or 1) != 1:
+            raise CaptureError(f"frames must be a contiguous range, got step {frames.step}")
+        a, b = frames.start or 0, frames.stop
+    else:
+        try:
+            a, b = frames
+        except (TypeError, ValueError):
+            raise CaptureError(f"frames must be (A, B), a range or 'A:B', got {frames!r:.80}") from None
+    if a < 0 or (b is not None and b <= a):
+        raise CaptureError(f"frames {a}:{b}: need 0 <= A < B")
+    return int(a), None if b is None else int(b)
+
+
+def import_capture(
+    videos_dir: str | Path,
+    calibration: str | Path | Calibration,
+    out: str | Path,
+    *,
+    scale: float = 1.0,
+    frames: Any = None,
+    cameras: Mapping[str, str] | SequenceABC[str] | None = None,
+    progress: bool = True,
+    fit: str = "auto",
+    up: SequenceABC[float] | None = None,
+    fps: float | None = None,
+    name: str | None = None,
+    background_frames: int = BACKGROUND_FRAMES,
+    inpaint: bool = True,
+) -> CaptureImport:
+    """Import a multi-camera capture as a sequence folder (DATASET.md) at `out`; returns a `CaptureImport`.
+
+    **Arguments:**
+
+    - `videos_dir`: one video per camera, or one image folder per camera (:func:`find_sources`).
+    - `calibration`: a calibration file (:func:`read_calibration`) or a `Calibration`.
+    - `out`: the sequence folder to create (must not exist, or be empty). It is written under a temporary name
+      beside it and renamed when complete, so an interrupted import leaves nothing behind.
+    - `scale`: resize factor of the images (K scaled with them), e.g. 0.5 for half resolution.
+    - `frames`: (A, B), ``range(A, B)`` or ``"A:B"``: import frames A..B-1 (default: all). A video is decoded
+      from its start, so frame i of every camera is its i-th frame (synchronised cameras).
+    - `cameras`: which sources, and optionally their calibration names (:func:`match_cameras`); the sequence's
+      cameras are named after the sources (video stems, folder names), in this order (default: natural order).
+    - `fit`: how a source whose size differs from its calibrated one was made from it: "auto" (the same aspect
+      ratio: resized; a letterbox with black bands: the bands cut), "letterbox", "stretch" or "crop" (module
+      docstring).
+    - `up`: the world's up direction (default: the cameras' mean image-up snapped to a world axis, or itself
+      when no axis is within 30°).
+    - `fps`: frame rate (default: the videos'; image folders need it).
+    - `name`: the sequence's name (default: the folder name of `out`).
+    - `background_frames`: at most this many frames per camera, evenly spread over the whole capture, make the
+      median background.
+    - `inpaint`: inpaint the plate where the median is contaminated (:func:`median_background`).
+    """
+    out = Path(out)
+    if not (isinstance(scale, int | float) and math.isfinite(scale) and 0 < scale <= 8):
+        raise CaptureError(f"scale must be a number in (0, 8], got {scale!r}")
+    if fit not in FIT_MODES:
+        raise CaptureError(f"fit must be one of {', '.join(FIT_MODES)}, got {fit!r}")
+    if not (isinstance(background_frames, int) and background_frames >= 1):
+        raise CaptureError(f"background_frames must be a positive integer, got {background_frames!r}")
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise CaptureError(f"{out}: exists and is not an empty folder; give a new folder for the sequence")
+    if fps is not None and not (isinstance(fps, int | float) and math.isfinite(fps) and 0 < fps <= 10_000):
+        raise CaptureError(f"fps must be a frame rate in (0, 10000], got {fps!r}")
+    if up is not None:
+        up_given = np.asarray(up, dtype=np.float64)
+        if up_given.shape != (3,) or not np.isfinite(up_given).all() or not np.linalg.norm(up_given) > 0:
+            raise CaptureError(f"up must be 3 finite numbers, not all zero, got {up!r}")
+    first, last = _frames_arg(frames)
+    calib = calibration if isinstance(calibration, Calibration) else read_calibration(calibration)
+    found = find_sources(videos_dir)
+    pairs = match_cameras(list(found), list(calib.names), cameras, where=str(calib.path))
+    order = list(pairs)
+    srcs = [found[s] for s in order]
+    cals = [calib[pairs[s]] for s in order]
+    notes: list[str] = []
+    unused = [n for n in calib.names if n not in pairs.values()]
+    if unused:
+        notes.append(f"calibration cameras without a video: {unused}")
+    for s in srcs:
+        s.probe()
+
+    # frame rate, frame range
+    rates = {s.name: s.fps for s in srcs if s.fps is not None}
+    if fps is None:
+        if not rates:
+            raise CaptureError(f"{videos_dir}: image folders carry no frame rate; give it (fps=, --fps)")
+        lo, hi = min(rates.values()), max(rates.values())
+        if hi > lo * 1.01:
+            raise CaptureError(f"{videos_dir}: the videos' frame rates differ ({rates}); are they synchronised?")
+        fps = float(np.median(list(rates.values())))
+    counts = {s.name: s.count for s in srcs if s.count is not None}
+    if len(set(counts.values())) > 1:
+        notes.append(f"frame counts differ between cameras {counts}; the import stops at the shortest")
+    known = min(counts.values()) if counts else None
+    if last is None:
+        last = known
+    elif known is not None and last > known:
+        raise CaptureError(f"frames {first}:{last}: the capture has {known} frames ({min(counts, key=counts.get)})")
+    if known is not None and first >= known:
+        raise CaptureError(f"frames {first}:{last}: the capture has {known} frames")
+
+    # geometry: each camera back to its calibrated frame, scaled, padded to one canvas
+    sizes = [c.size or s.size for s, c in zip(srcs, cals)]
+    fits = [_plan_fit(s, sz, fit, str(calib.path)) for s, sz in zip(srcs, sizes)]
+    scaled = [(max(1, round(w * scale)), max(1, round(h * scale))) for w, h in sizes]
+    canvas = (max(w for w, _ in scaled), max(h for _, h in scaled))
+    if min(canvas) < 16:
+        raise CaptureError(f"scale {scale}: the images would be {canvas[0]}x{canvas[1]}, below 16 px a side")
+    targets, Ks = [], []
+    for f_, (W, H), (wt, ht), c in zip(fits, sizes, scaled, cals):
+        sx, sy = wt / W, ht / H
+        u0, v0, u1, v1 = f_.dst
+        box = (round(u0 * sx), round(v0 * sy), round(u1 * sx), round(v1 * sy))
+        targets.append(_Target(f_, sx, sy, canvas, box))
+        Ks.append(_scaled_K(c.K, sx, sy))
+    if len(set(sizes)) > 1:
+        notes.append(
+            f"calibrated sizes differ ({', '.join(f'{s.name} {w}x{h}' for s, (w, h) in zip(srcs, sizes))}); "
+            f"smaller ones padded with black at the right/bottom to {canvas[0]}x{canvas[1]}"
+        )
+    try:
+        cams_out = Cameras.from_opencv(order, canvas, Ks, [c.dist for c in cals], [c.R for c in cals],
+                                       [c.t for c in cals])  # fmt: skip
+    except ValueError as e:
+        raise CalibrationError(f"{calib.path}: {e}") from e
+    rig = rig_geometry(cals)
+    if up is None:
+        up_vec = rig["up_axis"] if rig["up_axis"] is not None else rig["up"]
+    else:
+        up_vec = up_given / np.linalg.norm(up_given)
+
+    from tqdm.auto import tqdm
+
+    # background: a median over samples of the whole capture, per camera
+    backgrounds: list[Background] = []
+    bar = tqdm(total=len(srcs), desc="background", unit="camera", disable=not progress)
+    try:
+        for s, tgt in zip(srcs, targets):
+            check = tgt.fit.mode == "letterbox" and fit == "auto"
+            stack, bad = _background_samples(s, tgt, background_frames, check)
+            if not stack:
+                raise CaptureError(f"{s.path}: no frame could be read for the background")
+            if bad > len(stack) // 10:
+                raise CaptureError(
+                    f"{s.path}: frame 0 looked like a letterbox, but its bands are not black in {bad} of {len(stack)} "
+                    "sampled frames; say how the video was made (--fit stretch, crop or letterbox)"
+                )
+            backgrounds.append(median_background(np.stack(stack), inpaint=inpaint))
+            del stack
+            bar.update(1)
+    finally:
+        bar.close()
+
+    # the frames, streamed to a temporary folder, renamed when complete
+    tmp = out.parent / f".{out.name}.importing-{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    ended: list[str] = []
+
+    def stream() -> Iterator[np.ndarray]:
+        its = [s.frames(first) for s in srcs]
+        total = None if last is None else last - first
+        with tqdm(total=total, desc="import", unit="frame", disable=not progress) as pbar:
+            i = first
+            while last is None or i < last:
+                views = []
+                for s, it, tgt in zip(srcs, its, targets):
+                    g = next(it, None)
+                    if g is None:
+                        ended.append(f"{s.name} ended at frame {i}")
+                        break
+                    views.append(tgt(g))
+                if len(views) < len(srcs):
+                    break
+                yield np.stack(views)
+                pbar.update(1)
+                i += 1
+        for it in its:
+            it.close()
+
+    src_text = (
+        f"imported by apsojax.capture from {Path(videos_dir).resolve()} ({', '.join(s.path.name for s in srcs)}) "
+        f"with calibration {calib.path.resolve()} ({calib.format}); frames {first}:{'' if last is None else last}; "
+        f"scale {scale:g}"
+    )
+    try:
+        seq = write_sequence(
+            tmp,
+            name=name or out.resolve().name,
+            fps=fps,
+            cameras=cams_out,
+            images=stream(),
+            up=[float(v) for v in up_vec],
+            backgrounds=np.stack([b.plate for b in backgrounds]),
+            source=src_text,
+        )
+        n_frames = seq.n_frames
+        if last is not None and n_frames < last - first:
+            notes.append(f"only {n_frames} of frames {first}:{last} could be read ({'; '.join(ended)})")
+        rows = calibration_report(cals)
+        for r, s, c, sz, f_, b in zip(rows, srcs, cals, sizes, fits, backgrounds):
+            r["calibration"] = r["camera"]
+            r["camera"] = s.name
+            r["size"] = list(sz)
+            r.update(
+                source=s.path.name,
+                source_size=list(s.size),
+                fit=f_.describe(s.size),
+                output_size=list(canvas),
+                frames=n_frames,
+                contaminated=b.fraction,
+                background_frames=b.frames,
+                background_tolerance=b.tolerance,
+            )
+        rig_out = {
+            "centre": None if rig["centre"] is None else [float(v) for v in rig["centre"]],
+            "up": [float(v) for v in rig["up"]],
+            "up_angle_deg": float(rig["up_angle_deg"]),
+            "up_used": [float(v) for v in up_vec],
+        }
+        info = tmp / "capture"
+        (info / "contaminated").mkdir(parents=True)
+        for s, b in zip(srcs, backgrounds):
+            cv2.imwrite(str(info / "contaminated" / f"{s.name}.png"), np.where(b.contaminated, 255, 0).astype(np.uint8))
+        doc = {"videos": str(Path(videos_dir).resolve()), "calibration": str(calib.path.resolve()),
+               "format": calib.format, "scale": float(scale), "frames": [first, first + n_frames], "fps": fps,
+               "fit": fit, "inpaint": bool(inpaint), "rig": rig_out, "cameras": rows, "notes": notes}  # fmt: skip
+        (info / "report.yaml").write_text(yaml.safe_dump(doc, sort_keys=False, width=120), encoding="utf-8")
+        if out.exists():
+            out.rmdir()
+        os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return CaptureImport(load_sequence(out), rows, rig_out, notes)
