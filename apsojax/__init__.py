@@ -9,6 +9,7 @@ from . import (
     adaptive,
     body,
     cameras,
+    capture,
     distributed,
     driver,
     fitness,

@@ -10,6 +10,8 @@ apsojax compare    SEQ... [--trials 5] [--methods hpso apso pso] [--config FILE]
                    [--seed S] [--frames START:STOP] [--init-pose FILE]       Tables 3 and 4, bootstrap CIs
 apsojax render     BVH --out SEQ [--fps 30] [--start 1] [--stop N] [--max-frames N] [--seed 0]
 apsojax overlay    RUN --sequence SEQ --out DIR [--trial 0] [--no-mp4]   the estimated model over the images
+apsojax import     --videos DIR --calibration FILE --out SEQ [--scale S] [--frames A:B] [--cameras ...]
+                                                        a real capture (videos + TOML/EasyMocap/OpenCV) to a sequence
 ```
 
 A run folder (`track`, `demo --out`; format in :mod:`apsojax.results`) holds joints.npy (trials, frames, 15, 3;
@@ -966,7 +968,7 @@ def main(argv: list[str] | None = None) -> int:
         return int(e.code or 0) if not isinstance(e.code, str) else 2
     if getattr(args, "func", None) is None:
         print(
-            "apsojax: error: choose a command: demo, track, thresholds, compare, render, overlay (see --help)",
+            "apsojax: error: choose a command: demo, track, thresholds, compare, render, overlay, import (see --help)",
             file=sys.stderr,
         )
         return 2

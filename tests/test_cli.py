@@ -25,7 +25,7 @@ TINY = """\
 tracker: {n_particles: 4}
 fitness: {silhouette: paper, surface_points: 100, edge_points: 100, coverage_points: 32}
 """
-COMMANDS = ["demo", "track", "thresholds", "compare", "render", "overlay"]
+COMMANDS = ["demo", "track", "thresholds", "compare", "render", "overlay", "import"]
 
 
 @pytest.fixture(scope="module")
