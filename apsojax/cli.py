@@ -732,7 +732,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="FILE",
         help="YAML configuration (see apsojax/configs/default.yaml); default: apsojax/configs/default.yaml's values",
     )
-    methods = ("apso", "hpso", "pso")
+    from .config import METHODS as methods  # the choices of TrackerConfig.method
 
     p = _Parser(
         prog="apsojax",

@@ -134,3 +134,30 @@ def test_a_trial_run_alone_does_not_depend_on_how_many_run_beside_it(example_seq
     two = tr.run(example_seq, trials=2, seed=2, stop=3, progress=False, batch=False)
     np.testing.assert_array_equal(two.poses[:1], one.poses)
     assert not np.array_equal(two.poses[1], two.poses[0])
+
+
+def test_prefetched_observations_keep_order_and_surface_errors(example_seq, example_tracker):
+    """The worker thread prepares frames ahead; a frame that cannot be read stops the run at that frame, with
+    the reader's own error, after every earlier frame was handed to the callback."""
+    tr = Tracker(
+        example_seq.cameras,
+        example_tracker.dims,
+        TrackerConfig(method="hpso", n_particles=N, fitness=TINY_FIT),
+        up=example_seq.up,
+    )
+    real = tr.observations
+    asked = []
+
+    def observations(seq, f):
+        asked.append(f)
+        if f == 3:
+            raise ValueError(f"{seq.path}/images/cam2/{f:06d}.png: not a PNG")
+        return real(seq, f)
+
+    tr.observations = observations
+    seen = []
+    with pytest.raises(ValueError, match="cam2/000003.png: not a PNG"):
+        tr.run(example_seq, trials=1, stop=6, progress=False, on_frame=lambda f, r, s: seen.append(f))
+    assert seen == [1, 2] and asked[:3] == [1, 2, 3] and 4 not in seen
+    alone = tr.run(example_seq, trials=1, stop=3, progress=False, prefetch=0)  # in series: the same frames
+    assert alone.frames.tolist() == [1, 2]
