@@ -127,7 +127,7 @@ def resolve_body(
     else the IK of that frame's ground truth — on that frame's images alone.
     """
     from .ik import fit_pose
-    from .observe import ObserveConfig, device_observations, observe
+    from .observe import ObserveConfig, frame_observations
 
     if calibrate is None:
         calibrate = dims is None
@@ -148,7 +148,7 @@ def resolve_body(
         raise ValueError(f"{seq.path}: radius calibration needs a known pose at frame {frame}")
     # the frame's images first: a bad image or silhouette is reported before the IK compiles
     oc = ObserveConfig() if observe_config is None else observe_config
-    obs = device_observations(observe(seq, frame, oc, coverage_points=fitness.coverage_points), seq.cameras)
+    obs = frame_observations(seq, frame, oc, fitness.coverage_points)
     if pose is None:
         pose = fit_pose(Body.create(dims, up=seq.up), np.asarray(seq.ground_truth[frame])).pose
     cal = calibrate_radii(

@@ -224,10 +224,9 @@ class Tracker:
         return fit_pose(self.body, np.asarray(seq.ground_truth[frame])).pose
 
     def observations(self, seq, frame: int) -> Observations:
-        from .observe import device_observations, observe
+        from .observe import frame_observations
 
-        obs = observe(seq, frame, self.observe_config, coverage_points=self.config.fitness.coverage_points)
-        return device_observations(obs, self.cameras)
+        return frame_observations(seq, frame, self.observe_config, self.config.fitness.coverage_points, self.cameras)
 
     def problem(self, obs: Observations) -> Problem:
         """This tracker's problem for one frame's (or a stack of frames') observations."""

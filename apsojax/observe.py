@@ -42,6 +42,7 @@ __all__ = [
     "observe_images",
     "undistort_maps",
     "device_observations",
+    "frame_observations",
 ]
 
 
@@ -786,3 +787,12 @@ def device_observations(observation: Observation, cams: Cameras) -> Observations
         valid,
     )
     return Observations(*jax.device_put(arrays))  # one transfer call for the four (~0.3 ms less than four)
+
+
+def frame_observations(
+    seq: Sequence, frame: int, config: ObserveConfig, coverage_points: int, cams: Cameras | None = None
+) -> Observations:
+    """:func:`observe` of one frame, then :func:`device_observations` for ``cams`` (default: the sequence's):
+    what the fitness reads for that frame."""
+    obs = observe(seq, frame, config, coverage_points=coverage_points)
+    return device_observations(obs, seq.cameras if cams is None else cams)
