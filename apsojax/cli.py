@@ -12,6 +12,8 @@ apsojax render     BVH --out SEQ [--fps 30] [--start 1] [--stop N] [--max-frames
 apsojax overlay    RUN --sequence SEQ --out DIR [--trial 0] [--no-mp4]   the estimated model over the images
 apsojax import     --videos DIR --calibration FILE --out SEQ [--scale S] [--frames A:B] [--cameras ...]
                                                         a real capture (videos + TOML/EasyMocap/OpenCV) to a sequence
+apsojax export     RUN --format trc|bvh|csv [--trial K|all] [--out FILE] [--units mm|cm|m] [--axes yup|world]
+                   [--fps F] [--up X Y Z] [--overwrite]     a run's joints (TRC), motion (BVH) or both (CSV) out
 ```
 
 A run folder (`track`, `demo --out`; format in :mod:`apsojax.results`) holds joints.npy (trials, frames, 15, 3;
@@ -135,6 +137,16 @@ def _fps_arg(text: str) -> float:
     if not 0 < v <= 10_000:  # NaN and inf fail too
         raise argparse.ArgumentTypeError(f"must be a frame rate in (0, 10000] per second, got {text}")
     return v
+
+
+def _trial_arg(text: str):
+    """``all`` or an integer >= 0 (``export --trial``)."""
+    if text == "all":
+        return text
+    try:
+        return _int_arg(0)(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(f"must be 'all' or an integer >= 0, got {text!r}") from None
 
 
 def _check_out(args, out, *inputs, **kw) -> None:
@@ -362,6 +374,7 @@ def _run_to_dir(args, seq, cfg, tracker, pose0, init_desc, dims, start, stop, ou
     writer = None
     if out is not None:
         sequence = {"name": seq.name, "path": str(Path(seq.path).resolve()), "frames": seq.n_frames}
+        sequence.update(fps=float(seq.fps), up=[float(v) for v in seq.up])  # what `export` needs
         meta = {"method": cfg.method, "sequence": {**sequence, "ground_truth": seq.ground_truth is not None}}
         meta.update(start=start, stop=stop, trials=args.trials, seed=args.seed, initial_pose=init_desc)
         if resumed is None:
@@ -712,6 +725,57 @@ def cmd_import(args) -> int:
     return 0
 
 
+def cmd_export(args) -> int:
+    from .export import axes_rotation, load_run, write_bvh, write_csv, write_trc
+    from .runguard import _resolve, _within
+
+    run = Path(args.run)
+    data = load_run(run, fps=args.fps, up=args.up)
+    fmt = args.format
+    if fmt == "csv" and (args.units is not None or args.axes is not None):
+        raise CLIError(
+            "--units and --axes: for trc and bvh; a CSV holds the run's own numbers (world frame, mm, rad)", 2
+        )
+    if args.trial == "all" and fmt != "csv":
+        raise CLIError(f"--trial all: only for --format csv (a {fmt.upper()} file holds one trial)", 2)
+    n = data.joints.shape[0]
+    trials = list(range(n)) if args.trial == "all" else [data.best_trial() if args.trial is None else args.trial]
+    joints, poses = data.select(trials)
+    if fmt == "bvh" and data.dims is None:
+        raise CLIError(f"{run / 'body.yaml'}: missing; a BVH needs the subject's lengths (the dimensions tracked with)")
+    label = "all" if args.trial == "all" else f"trial{trials[0]}"
+    out = Path(args.out) if args.out else run / "export" / f"{data.name}_{label}.{fmt}"
+    target, export_dir = _resolve(out), _resolve(run / "export")
+    if _within(target, _resolve(run)) and not (_within(target, export_dir) and target != export_dir):
+        raise CLIError(
+            f"--out {out}: is inside the run folder {run}, an input; write under {run / 'export'} or outside it", 2
+        )
+    seq = data.sequence_path
+    _check_out(args, out, *([seq] if seq is not None else []), file=True)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    units, axes = args.units or "mm", args.axes or "yup"
+    if fmt == "trc":
+        W = axes_rotation(data.up, axes)
+        write_trc(
+            out, joints[0], data.fps, frames=data.frames, units=units, rotation=W, orig_frames=data.sequence_frames
+        )
+    elif fmt == "bvh":
+        write_bvh(out, poses[0], data.dims, data.fps, up=data.up, axes=axes, units=units)
+    else:
+        write_csv(out, joints, data.fps, frames=data.frames, poses=poses, trials=trials)
+    which = (
+        "all trials"
+        if args.trial == "all"
+        else f"trial {trials[0]}" + (" (the lowest mean fitness)" if args.trial is None and n > 1 else "")
+    )
+    frame = "world frame, mm and radians" if fmt == "csv" else f"{'Y up' if axes == 'yup' else 'world axes'}, {units}"
+    print(
+        f"Exported {which} of {run} ({len(data.frames)} frames at {data.fps:g} fps from {data.sources['fps']}; "
+        f"{frame}) to {out}"
+    )
+    return 0
+
+
 # ------------------------------------------------------------------------------------------------- parser
 
 
@@ -953,6 +1017,42 @@ def build_parser() -> argparse.ArgumentParser:
         help="inpaint the background where the median shows the person (default: yes)",
     )
     im.set_defaults(func=cmd_import)
+
+    from .export import FORMATS, UNITS_MM
+
+    x = sub.add_parser(
+        "export",
+        parents=[common],
+        help="write a run's results as TRC (OpenSim), BVH (Blender) or CSV",
+        description="Write one trial of a `track` run as a TRC of the 15 joints (OpenSim markers named as the "
+        "joints), a BVH of the 31-DOF model's motion (the subject's lengths from body.yaml; CMU joint names, "
+        "read back by apsojax.mocap), or a CSV of the joints and the 31 DOF per frame (see apsojax.export).",
+    )
+    x.add_argument("run", metavar="RUN", help="run folder written by `apsojax track`")
+    x.add_argument("--format", required=True, choices=FORMATS, help="trc, bvh or csv")
+    x.add_argument(
+        "--trial",
+        type=_trial_arg,
+        default=None,
+        metavar="K",
+        help="which trial (default: the one with the lowest mean fitness, i.e. the highest overlap; ground truth "
+        "is not used); 'all' for a CSV of every trial",
+    )
+    x.add_argument("--out", metavar="FILE", help="file to write (default: RUN/export/<sequence>_trial<K>.<format>)")
+    x.add_argument("--units", choices=tuple(UNITS_MM), default=None, help="length unit of a TRC or BVH (default: mm)")
+    x.add_argument(
+        "--axes",
+        choices=("yup", "world"),
+        default=None,
+        help="axes of a TRC or BVH: yup (default: Y = the sequence's up, X forward, Z right; OpenSim's and BVH's "
+        "convention) or world (the sequence's own)",
+    )
+    x.add_argument("--fps", type=_fps_arg, default=None, help="frame rate, for a run that does not record it")
+    x.add_argument(
+        "--up", type=float, nargs=3, metavar=("X", "Y", "Z"), help="world up, for a run that does not record it"
+    )
+    x.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
+    x.set_defaults(func=cmd_export)
     return p
 
 
@@ -968,7 +1068,8 @@ def main(argv: list[str] | None = None) -> int:
         return int(e.code or 0) if not isinstance(e.code, str) else 2
     if getattr(args, "func", None) is None:
         print(
-            "apsojax: error: choose a command: demo, track, thresholds, compare, render, overlay, import (see --help)",
+            "apsojax: error: choose a command: demo, track, thresholds, compare, render, overlay, import, export "
+            "(see --help)",
             file=sys.stderr,
         )
         return 2

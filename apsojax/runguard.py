@@ -41,9 +41,11 @@ RUN_FILES: tuple[str, ...] = (
     "config.yaml",
     "body.yaml",
     "initial_pose.npy",
+    "export",
 )
-"""What a run folder (:class:`apsojax.results.RunWriter`) holds; ``--overwrite`` removes these (and their
-``.tmp`` siblings), nothing else."""
+"""What a run folder (:class:`apsojax.results.RunWriter`) holds, with ``export/`` (``apsojax export``'s default
+place, whose files describe the old run); ``--overwrite`` removes these (and their ``.tmp`` siblings), nothing
+else."""
 
 COMPARE_FILES: tuple[str, ...] = ("compare.json", "compare.md")
 """What ``compare --out`` writes."""
