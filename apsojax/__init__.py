@@ -12,6 +12,7 @@ from . import (
     capture,
     distributed,
     driver,
+    export,
     fitness,
     hierarchy,
     ik,
@@ -27,6 +28,7 @@ from .adaptive import Thresholds, default_thresholds, derive_thresholds
 from .body import DOF_NAMES, JOINT_NAMES, SEGMENT_NAMES, Body, BodyDims, joint_positions, pose_from_dict, pose_to_dict
 from .cameras import CalibrationError, Cameras, load_calibration, project
 from .driver import Tracker
+from .export import read_trc, write_bvh, write_csv, write_trc
 from .fitness import FitnessConfig, Observations, make_model, quality, swarm_fitness, terms
 from .hierarchy import TABLE2, Hierarchy, Step, flat_hierarchy, hpso_hierarchy
 from .ik import fit_pose, fit_sequence

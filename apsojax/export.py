@@ -32,8 +32,8 @@
 # carried through M: the root Rz(γ¹) Ry(β¹) Rx(α¹), every other joint Rx(α) Ry(β) Rz(γ), the hinges (elbows,
 # knees: β only) β first, so that for y-up the channels are the model's angles in degrees (β with its sign
 # turned, as y maps to −Z), whenever the middle angle is within ±90°; the clavicles' channels are a mix. Joints
-# with fewer DOF get three rotation channels all the same (their locked ones written as 0); Head, Hand and Foot,
-# rigid on their parents, have three channels that are always 0.
+# with fewer DOF still get three rotation channels (a locked DOF's channel stays 0, the clavicles' aside); Head,
+# Hand and Foot, rigid on their parents, have three channels that are always 0.
 """
 
 from __future__ import annotations
@@ -116,9 +116,14 @@ def _finite(name: str, a: np.ndarray) -> np.ndarray:
     return a
 
 
-def _frames_and_times(n: int, fps: float, frames) -> tuple[np.ndarray, np.ndarray]:
-    if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
+def _check_fps(fps) -> float:
+    if isinstance(fps, bool) or not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
         raise ExportError(f"fps must be a positive frame rate, got {fps!r}")
+    return float(fps)
+
+
+def _frames_and_times(n: int, fps: float, frames) -> tuple[np.ndarray, np.ndarray]:
+    fps = _check_fps(fps)
     frames = np.arange(n) if frames is None else np.asarray(frames, np.int64).reshape(-1)
     if len(frames) != n:
         raise ExportError(f"frames: {len(frames)} frame indices for {n} frames")
@@ -465,7 +470,7 @@ def write_bvh(path, poses, dims: BodyDims, fps: float, *, up=(0.0, 0.0, 1.0), ax
     """Write the model's motion as a BVH file: HIERARCHY (the skeleton of :func:`bvh_skeleton` with ``dims``'s
     lengths), MOTION (``Frames``, ``Frame Time`` = 1 / ``fps``, one line per pose of ``poses`` (frames, 31)).
     ``up``: the run's world up (the body's base, as tracked); ``axes``, ``units``: see :func:`axes_rotation`."""
-    _frames_and_times(len(np.asarray(poses)), fps, None)
+    fps = _check_fps(fps)
     skeleton, motion = bvh_motion(poses, dims, up, axes, units)
     out = ["HIERARCHY"]
     depth = [0] * len(skeleton)

@@ -25,7 +25,7 @@ TINY = """\
 tracker: {n_particles: 4}
 fitness: {silhouette: paper, surface_points: 100, edge_points: 100, coverage_points: 32}
 """
-COMMANDS = ["demo", "track", "thresholds", "compare", "render", "overlay", "import"]
+COMMANDS = ["demo", "track", "thresholds", "compare", "render", "overlay", "import", "export"]
 
 
 @pytest.fixture(scope="module")
@@ -132,11 +132,29 @@ def test_track_writes_every_file(run_dir, example_path, files):
         assert summ[k] > 0
     assert summ["overlap"]["mean"] > 0 and summ["truncated_per_frame"] >= 0
     assert s["apsojax_version"] and s["machine"] and s["commit"] and s["config"]["tracker"]["n_particles"] == 4
+    assert s["sequence"]["fps"] == 30.0 and s["sequence"]["up"] == [0.0, 0.0, 1.0]  # what `export` reads
 
     rows = (run_dir / "summary.csv").read_text().splitlines()
     assert rows[0].startswith("trial,") and len(rows) == 3
     assert load_config(run_dir / "config.yaml") == load_config(files / "tiny.yaml")
     BodyDims.from_yaml(run_dir / "body.yaml")  # the dimensions tracked with (apsojax.viz reads them)
+
+
+def test_export_of_the_tracked_run_reads_back(run_dir, tmp_path, capsys):
+    """`apsojax export` of a tracked run: the BVH read back by apsojax.mocap gives the run's joints (< 1 mm),
+    the TRC holds them with Y up."""
+    from apsojax.export import axes_rotation, read_trc
+    from apsojax.mocap import joints15, load_bvh
+
+    joints = np.load(run_dir / "joints.npy")
+    assert main(["export", str(run_dir), "--format", "bvh", "--trial", "1", "--out", str(tmp_path / "r.bvh")]) == 0
+    back = joints15(load_bvh(tmp_path / "r.bvh"), scale_mm=1.0)
+    assert np.linalg.norm(back - joints[1], axis=-1).max() < 1.0
+    assert main(["export", str(run_dir), "--format", "trc", "--out", str(tmp_path / "r.trc")]) == 0
+    assert "30 fps from summary.json" in capsys.readouterr().out
+    t = read_trc(tmp_path / "r.trc")
+    best = int(np.argmin(np.load(run_dir / "records" / "fitness.npy").mean(1)))
+    assert np.abs(t.markers @ axes_rotation((0, 0, 1)) - joints[best]).max() < 1e-3
 
 
 def test_track_keeps_what_was_computed_when_interrupted(run_dir, example_path, files, monkeypatch, capsys):

@@ -43,7 +43,10 @@ def _rows(path) -> list[dict[str, str]]:
 
 
 def _fk(dims: BodyDims, up, poses) -> np.ndarray:
-    return np.asarray(batch_joint_positions(Body.create(dims, up=up), poses), np.float64)
+    """The model's 15 joints (float32 FK, as the tracker computes them), in batches of 16 poses: one compile."""
+    p = np.zeros((-(-len(poses) // 16) * 16, 31), np.float32)
+    p[: len(poses)] = poses
+    return np.asarray(batch_joint_positions(Body.create(dims, up=up), p), np.float64)[: len(poses)]
 
 
 # ----------------------------------------------------------------------------------------------- rotations
@@ -270,8 +273,10 @@ def test_bvh_of_ik_fits_of_the_example_reads_back_to_1mm(tmp_path, example_gt_po
     truth = read_run(tmp_path / "run").result.joints[0]
     back = joints15(load_bvh(tmp_path / "run" / "export" / "walk_trial0.bvh"), scale_mm=1.0)
     err = np.linalg.norm(back - truth, axis=-1)
+    print(f"BVH round trip of {len(err)} IK-fitted example frames: max {err.max():.4f} mm, mean {err.mean():.4f} mm")
     assert err.max() < 1.0, err.max()
-    assert np.ptp(truth[:, 0, 0]) > 200  # the subject walks: not a trivial pose repeated
+    assert np.linalg.norm(truth[-1, 0] - truth[0, 0]) > 500  # the subject walks: not one pose repeated
+    assert np.ptp(poses[0, :, DOF_INDEX["beta11"]]) > 0.3  # and bends the knee
 
 
 def test_fps_and_up_from_the_sequence_yaml_or_the_flags(tmp_path, capsys):

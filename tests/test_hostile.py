@@ -177,6 +177,10 @@ def track_cfg(e: Env) -> list[str]:
     return ["track", str(e.S), "--out", str(e.out), "--config", str(e.T / "c.yaml"), "--init-pose", str(e.pose)]
 
 
+def export(e: Env, *extra: str, fmt: str = "trc") -> list[str]:
+    return ["export", str(e.run), "--format", fmt, *extra]
+
+
 def overlay(e: Env, *extra: str) -> list[str]:
     return ["overlay", str(e.run), "--sequence", str(e.S), "--out", str(e.T / "ov"), "--no-mp4", *extra]
 
@@ -1393,6 +1397,46 @@ CASES = [
         2,
         r"--out .*ov: holds another overlay; add --overwrite",
     ),
+    # ------------------------------------------------------------------------------- export (run folders out)
+    C("run-export-not-a-run", None, lambda e: ["export", str(e.S), "--format", "trc"], 1, r"S: not a run folder"),
+    C("run-export-nothing", summary(frames_written=0), export, 1, RUN + r": the run has no frames written yet"),
+    C("run-export-trial", None, lambda e: export(e, "--trial", "5"), 1, r"--trial 5: out of range; .*holds 1 trial"),
+    C("run-export-format", None, lambda e: export(e, fmt="fbx"), 2, r"argument --format: invalid choice: 'fbx'"),
+    C(
+        "run-export-poses-nan",
+        run_array("poses.npy", nan_pose),
+        lambda e: export(e, fmt="bvh"),
+        1,
+        RUN + r"/poses\.npy: trial 0 has non-finite values \(NaN or inf\), first at sequence frame 2",
+    ),
+    C(
+        "run-export-no-fps",
+        remove("S/sequence.yaml"),
+        export,
+        1,
+        RUN + r"/summary\.json: the run does not record its sequence's frame rate .*; give --fps",
+    ),
+    C(
+        "run-export-out-in-run",
+        None,
+        lambda e: export(e, "--out", str(e.run / "joints.npy")),
+        2,
+        r"--out .*run/joints\.npy: is inside the run folder",
+    ),
+    C(
+        "run-export-out-in-seq",
+        None,
+        lambda e: export(e, "--out", str(e.S / "x.trc")),
+        2,
+        r"--out .*S/x\.trc: is inside the input folder",
+    ),
+    C(
+        "run-export-out-exists",
+        write("x.trc", "mine"),
+        lambda e: export(e, "--out", str(e.T / "x.trc")),
+        2,
+        r"--out .*x\.trc: exists; add --overwrite",
+    ),
 ]
 
 
@@ -1429,6 +1473,13 @@ def test_valid_run_folder_draws(env: Env, capfd):
     rc = main(overlay(env))
     assert rc == 0, capfd.readouterr().err
     assert sorted(p.name for p in (env.T / "ov").glob("*.png")) == ["frame_000001.png", "frame_000002.png"]
+
+
+def test_valid_run_folder_exports(env: Env, capfd):
+    """The control for the export cases: the made-up run folder is exported (fps and up from S/sequence.yaml)."""
+    for fmt in ("trc", "bvh", "csv"):
+        assert main(export(env, fmt=fmt)) == 0, capfd.readouterr().err
+        assert (env.run / "export" / f"example_walk_trial0.{fmt}").is_file()
 
 
 def test_overwrite_replaces_a_run_and_keeps_nothing_of_it(env: Env):
