@@ -729,15 +729,14 @@ def cmd_export(args) -> int:
     from .export import axes_rotation, load_run, write_bvh, write_csv, write_trc
     from .runguard import _resolve, _within
 
-    run = Path(args.run)
-    data = load_run(run, fps=args.fps, up=args.up)
-    fmt = args.format
+    run, fmt = Path(args.run), args.format
     if fmt == "csv" and (args.units is not None or args.axes is not None):
         raise CLIError(
             "--units and --axes: for trc and bvh; a CSV holds the run's own numbers (world frame, mm, rad)", 2
         )
     if args.trial == "all" and fmt != "csv":
         raise CLIError(f"--trial all: only for --format csv (a {fmt.upper()} file holds one trial)", 2)
+    data = load_run(run, fps=args.fps, up=args.up)
     n = data.joints.shape[0]
     trials = list(range(n)) if args.trial == "all" else [data.best_trial() if args.trial is None else args.trial]
     joints, poses = data.select(trials)

@@ -668,15 +668,17 @@ def load_run(run, *, fps: float | None = None, up=None) -> RunExport:
     seq_path = recorded.get("path", "?")
     if not isinstance(fps, (int, float)) or isinstance(fps, bool) or not math.isfinite(fps) or fps <= 0:
         raise ExportError(
-            f"{summary}: the run does not record its sequence's frame rate and {seq_path}/sequence.yaml cannot be "
+            f"{summary}: the run records no valid frame rate of its sequence and {seq_path}/sequence.yaml cannot be "
             "read; give --fps"
         )
     try:
         up = np.asarray(up, np.float64).reshape(3)
         _up_rotation(up)
     except (TypeError, ValueError):
+        if up_from == "--up":
+            raise ExportError(f"--up {' '.join(map(str, up))}: must be a finite, non-zero direction") from None
         raise ExportError(
-            f"{summary}: the run does not record its sequence's up direction and {seq_path}/sequence.yaml cannot be "
+            f"{summary}: the run records no valid up direction of its sequence and {seq_path}/sequence.yaml cannot be "
             "read; give --up X Y Z"
         ) from None
     dims = None

@@ -293,7 +293,7 @@ def test_fps_and_up_from_the_sequence_yaml_or_the_flags(tmp_path, capsys):
     assert t.rate == 50.0 and np.abs(t.markers @ ex.axes_rotation((0, 1, 0)) - joints[0]).max() < 1e-3
     (seq / "sequence.yaml").unlink()
     rc = main(["export", str(tmp_path / "run"), "--format", "bvh"])
-    assert rc == 1 and "does not record its sequence's frame rate" in capsys.readouterr().err
+    assert rc == 1 and "records no valid frame rate" in capsys.readouterr().err
     argv = ["export", str(tmp_path / "run"), "--format", "bvh", "--fps", "25", "--up", "0", "1", "0"]
     assert main(argv) == 0
     back = ex.bvh_joints(tmp_path / "run" / "export" / "walk_trial0.bvh", up=(0, 1, 0))
@@ -344,6 +344,7 @@ REFUSALS = [
     ),
     ("nan", _argv("--format", "csv", "--trial", "0"), 1, r"run/poses\.npy: trial 0 has non-finite .* sequence frame 3"),
     ("no-body", _argv("--format", "bvh"), 1, r"run/body\.yaml: missing; a BVH needs"),
+    ("up-zero", _argv("--format", "bvh", "--up", "0", "0", "0"), 1, r"--up 0\.0 0\.0 0\.0: must be a finite, non-zero"),
 ]
 
 

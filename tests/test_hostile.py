@@ -1414,7 +1414,7 @@ CASES = [
         remove("S/sequence.yaml"),
         export,
         1,
-        RUN + r"/summary\.json: the run does not record its sequence's frame rate .*; give --fps",
+        RUN + r"/summary\.json: the run records no valid frame rate of its sequence .*; give --fps",
     ),
     C(
         "run-export-out-in-run",
