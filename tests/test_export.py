@@ -88,6 +88,16 @@ def test_bvh_round_trip_of_random_poses(tmp_path, example_path, up, axes, units)
     assert bvh.fps == 25.0 and bvh.n_frames == 12
     assert len(bvh.channels[0]) == 6 and all(len(c) == 3 for c in bvh.channels[1:])
     assert all(sorted(c[-3:]) == ["Xrotation", "Yrotation", "Zrotation"] for c in bvh.channels)
+    # Blender's importer reads a joint's OFFSET two lines below its JOINT line and CHANNELS on the next; an End
+    # Site's OFFSET two lines below; "Frames:" as 2 words and "Frame Time:" as 3
+    lines = [line.split() for line in f.read_text().splitlines()]
+    for i, words in enumerate(lines):
+        if words[0] in ("ROOT", "JOINT"):
+            assert lines[i + 1] == ["{"] and lines[i + 2][0] == "OFFSET" and lines[i + 3][0] == "CHANNELS"
+        if words[:2] == ["End", "Site"]:
+            assert lines[i + 1] == ["{"] and lines[i + 2][0] == "OFFSET" and lines[i + 3] == ["}"]
+    m = lines.index(["MOTION"])
+    assert lines[m + 1] == ["Frames:", "12"] and lines[m + 2][:2] == ["Frame", "Time:"] and len(lines[m + 2]) == 3
 
 
 def test_bvh_channels_are_the_models_angles_for_y_up(tmp_path):

@@ -1488,6 +1488,8 @@ def test_overwrite_replaces_a_run_and_keeps_nothing_of_it(env: Env):
     from apsojax.runguard import OutputError, check_out_dir
 
     (env.run / "notes.txt").write_text("mine")
+    (env.run / "export").mkdir()  # `apsojax export`'s files describe the old run: they go with it
+    (env.run / "export" / "old.trc").write_text("old")
     with pytest.raises(OutputError, match="holds another run"):
         check_out_dir(env.run, [env.S], overwrite=False)
     assert (env.run / "joints.npy").is_file()
