@@ -57,6 +57,7 @@ __all__ = [
     "axes_rotation",
     "euler_angles",
     "euler_matrix",
+    "continuous_angles",
     "write_trc",
     "read_trc",
     "TRC",
@@ -172,6 +173,20 @@ def euler_angles(R, order: Sequence[int], lock: float = 1e-9) -> np.ndarray:
     a = np.where(locked, np.arctan2(e * R[..., k, j], R[..., j, j]), np.arctan2(-e * R[..., j, k], R[..., k, k]))
     c = np.where(locked, 0.0, np.arctan2(-e * R[..., i, j], R[..., i, i]))
     return np.stack([a, b, c], -1)
+
+
+def continuous_angles(angles) -> np.ndarray:
+    """Euler angles (frames, 3) radians of one joint, made continuous over frames: each frame takes, of its two
+    equal solutions (a, b, c) and (a + π, π − b, c + π), the one nearer the previous frame's, and every angle is
+    then unwrapped (no 2π jumps). The rotations are unchanged; a shoulder raised past 90° keeps smooth curves."""
+    a = np.array(angles, np.float64)
+    wrap = lambda d: (d + np.pi) % (2 * np.pi) - np.pi  # noqa: E731
+    for f in range(1, len(a)):
+        alt = a[f] + [np.pi, 0.0, np.pi]
+        alt[1] = np.pi - a[f, 1]
+        if np.abs(wrap(alt - a[f - 1])).sum() < np.abs(wrap(a[f] - a[f - 1])).sum():
+            a[f] = alt
+    return np.unwrap(a, axis=0)
 
 
 # --------------------------------------------------------------------------------------------------- TRC
@@ -438,8 +453,8 @@ def _node_rotations(poses: np.ndarray) -> np.ndarray:
 
 def bvh_motion(poses, dims: BodyDims, up=(0.0, 0.0, 1.0), axes: str = "yup", units: str = "mm"):
     """The skeleton (:func:`bvh_skeleton`) and its motion: (frames, 6 + 3 × (joints − 1)) channel values, root
-    position in ``units`` then every joint's rotations in degrees (in the skeleton's channel orders, each
-    channel unwrapped over frames so that it has no 360° jumps)."""
+    position in ``units`` then every joint's rotations in degrees (in the skeleton's channel orders, made
+    continuous over frames by :func:`continuous_angles`)."""
     p = _finite("poses", poses)
     if p.ndim != 2 or p.shape[1] != len(DOF_NAMES):
         raise ExportError(f"poses: expected (frames, {len(DOF_NAMES)}), got {p.shape}")
@@ -458,8 +473,7 @@ def bvh_motion(poses, dims: BodyDims, up=(0.0, 0.0, 1.0), axes: str = "yup", uni
         parent = NODES[k].parent
         Qp = np.eye(3) if parent < 0 else Q[parent]
         Lbvh = M @ Qp @ rest[k] @ local[:, k] @ Q[k].T @ M.T
-        ang = np.degrees(euler_angles(Lbvh, jt.order))
-        cols.append(np.unwrap(ang, period=360.0, axis=0) if len(p) > 1 else ang)
+        cols.append(np.degrees(continuous_angles(euler_angles(Lbvh, jt.order))))
     return skeleton, np.concatenate(cols, axis=1)
 
 

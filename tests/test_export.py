@@ -128,13 +128,24 @@ def test_bvh_channels_are_the_models_angles_for_y_up(tmp_path):
     assert np.linalg.norm(joints15(bvh, scale_mm=1.0) - _fk(BodyDims(), (0, 0, 1), zero), axis=-1).max() < 1e-3
 
 
-def test_bvh_heading_is_unwrapped_over_frames():
-    """A subject turning twice round: the heading channel runs on past ±180° instead of jumping by 360°."""
-    poses = np.zeros((40, 31), np.float32)
-    poses[:, DOF_INDEX["gamma1"]] = np.linspace(0.0, 4 * np.pi, 40)
-    _, motion = ex.bvh_motion(poses, BodyDims())
-    heading = motion[:, 3]
-    assert np.abs(np.diff(heading)).max() < 20.0 and heading[-1] == pytest.approx(720.0, abs=1e-3)
+def test_bvh_channels_are_continuous_over_frames(tmp_path):
+    """A subject turning twice round while raising the left arm forward past the horizontal (β⁴ from 0 to −150°,
+    beyond the ±90° of the middle channel) and twisting it: no channel jumps, and the joints are still exact."""
+    n = 16
+    poses = np.zeros((n, 31), np.float32)
+    poses[:, :3] = [0.0, 0.0, 900.0]
+    poses[:, DOF_INDEX["gamma1"]] = np.linspace(0.0, 4 * np.pi, n)
+    poses[:, DOF_INDEX["beta4"]] = np.linspace(0.0, -2.6, n)
+    poses[:, DOF_INDEX["gamma4"]] = np.linspace(-0.5, 0.5, n)
+    poses[:, DOF_INDEX["alpha4"]] = 0.3
+    skeleton, motion = ex.bvh_motion(poses, BodyDims())
+    assert np.abs(np.diff(motion[:, 3:], axis=0)).max() < 60.0  # degrees per frame: the steps are 48° and 10°
+    assert motion[-1, 3] == pytest.approx(720.0, abs=1e-3)  # the heading runs on past ±180°
+    arm = 3 + 3 * [jt.name for jt in skeleton].index("LeftArm")
+    assert motion[-1, arm + 1] == pytest.approx(np.degrees(2.6), abs=1e-3)  # −β⁴, past 90°
+    f = tmp_path / "turn.bvh"
+    ex.write_bvh(f, poses, BodyDims(), 30.0)
+    assert np.linalg.norm(ex.bvh_joints(f) - _fk(BodyDims(), (0, 0, 1), poses), axis=-1).max() < 0.01
 
 
 # ----------------------------------------------------------------------------------------------------- TRC
