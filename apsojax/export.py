@@ -47,7 +47,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from .body import DOF_NAMES, NODE_INDEX, NODES, Body, BodyDims, _up_rotation
+from .body import DOF_INDEX, DOF_NAMES, NODE_INDEX, NODES, Body, BodyDims, _up_rotation
 from .joints import JOINT_NAMES
 
 __all__ = [
@@ -439,8 +439,6 @@ def _depth_first(joints: list[BVHJoint]) -> list[BVHJoint]:
 
 def _node_rotations(poses: np.ndarray) -> np.ndarray:
     """(F, 13, 3, 3) DOF rotation of every node, float64: root Rz Ry Rx, the others Rx Ry Rz (apsojax.body)."""
-    from .body import DOF_INDEX
-
     out = np.zeros(poses.shape[:1] + (len(NODES), 3, 3))
     for k, nd in enumerate(NODES):
         R = np.broadcast_to(np.eye(3), (len(poses), 3, 3))
