@@ -9,6 +9,7 @@ apsojax thresholds SEQ --out FILE [--config FILE] [--frames START:STOP]     §6.
 apsojax compare    SEQ... [--trials 5] [--methods hpso apso pso] [--config FILE] [--out DIR] [--bootstrap 2000]
                    [--seed S] [--frames START:STOP] [--init-pose FILE]       Tables 3 and 4, bootstrap CIs
 apsojax render     BVH --out SEQ [--fps 30] [--start 1] [--stop N] [--max-frames N] [--seed 0]
+                   [--clutter low|high|heavy] [--shadow [STRENGTH]] [--exposure-drift A]
 apsojax overlay    RUN --sequence SEQ --out DIR [--trial 0] [--no-mp4]   the estimated model over the images
 apsojax import     --videos DIR --calibration FILE --out SEQ [--scale S] [--frames A:B] [--cameras ...]
                                                         a real capture (videos + TOML/EasyMocap/OpenCV) to a sequence
@@ -135,6 +136,22 @@ def _fps_arg(text: str) -> float:
     if not 0 < v <= 10_000:  # NaN and inf fail too
         raise argparse.ArgumentTypeError(f"must be a frame rate in (0, 10000] per second, got {text}")
     return v
+
+
+def _range_arg(lo: float, hi: float, what: str, hi_open: bool = False):
+    """An argparse ``type`` for a number in [lo, hi] (or [lo, hi) with ``hi_open``)."""
+    span = f"a number in [{lo:g}, {hi:g}{')' if hi_open else ']'}"
+
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be {what}, {span}, got {text!r}") from None
+        if not (lo <= v < hi if hi_open else lo <= v <= hi):  # NaN fails too
+            raise argparse.ArgumentTypeError(f"must be {what}, {span}, got {text}")
+        return v
+
+    return parse
 
 
 def _check_out(args, out, *inputs, **kw) -> None:
@@ -657,6 +674,9 @@ def cmd_render(args) -> int:
         stop=args.stop,
         max_frames=args.max_frames,
         seed=args.seed,
+        clutter=args.clutter,
+        shadow=args.shadow,
+        exposure_drift=args.exposure_drift,
         progress=_progress(args),
     )
     t0 = time.perf_counter()
@@ -883,6 +903,30 @@ def build_parser() -> argparse.ArgumentParser:
         type=_int_arg(0, _SEED_MAX),
         default=0,
         help="seed of the render body, camera jitter, backgrounds and noise (default: 0)",
+    )
+    r.add_argument(
+        "--clutter",
+        choices=["low", "high", "heavy"],
+        default="high",
+        help="background clutter: a few faint boxes, many contrasting ones, or those and large dark and light "
+        "boxes behind the subject (default: high)",
+    )
+    r.add_argument(
+        "--shadow",
+        type=_range_arg(0.0, 1.0, "a shadow strength", hi_open=True),
+        nargs="?",
+        const=0.45,
+        default=0.0,
+        metavar="STRENGTH",
+        help="draw the body's cast shadow on the floor: the plate times 1 - STRENGTH under it (alone: 0.45; "
+        "default: no shadow)",
+    )
+    r.add_argument(
+        "--exposure-drift",
+        type=_range_arg(0.0, 0.5, "the largest relative gain change"),
+        default=0.0,
+        metavar="A",
+        help="a slow exposure drift: frame gains 1 + A sin(...), each camera at its own phase (default: 0)",
     )
     r.set_defaults(func=cmd_render)
 

@@ -13,6 +13,13 @@ Limits: a camera inside a cone sees no convex silhouette of it (not handled), an
 camera's lens is left out of that view rather than clipped in 3D; neither happens for a ring of cameras
 metres away. Grey images use the painter's algorithm with one depth per segment (its axis midpoint), so
 where two segments interpenetrate (a thigh and the pelvis) the nearer one simply wins as a whole.
+
+Cast shadows (`shadow=`): each segment's shadow on a floor plane under a distant light is a flat convex
+polygon (see `_shadow_outlines`), drawn exactly like a silhouette and multiplied into the plate.
+# NOTE: the plate is a picture with no geometry, so the shadow is drawn wherever the floor plane would be
+# seen, also where the plate's texture suggests a wall; and the body casts no shadow on itself. A shadow
+# multiplies the plate by one factor with its texture kept, as `apsojax.observe` models shadows; a grey
+# ambient term (a factor that varies with the plate's grey) is not modelled.
 """
 
 from __future__ import annotations
@@ -38,6 +45,10 @@ __all__ = [
     "render_grey",
     "textured_background",
     "render_sequence",
+    "exposure_gains",
+    "shadow_direction",
+    "CLUTTER_LEVELS",
+    "DEFAULT_LIGHT",
 ]
 
 _CIRCLE_POINTS = 32
@@ -64,6 +75,11 @@ _BASE_GREY = {
 }
 _SIDE_OFFSET = {"l": 12, "r": -12}
 _SHADE_AMPLITUDE = 25.0  # grey levels between a segment lit side-on and one pointing at the light
+
+DEFAULT_LIGHT = (0.4, -0.3, 0.85)  # world direction towards the distant light that shades (and casts shadows)
+CLUTTER_LEVELS = ("low", "high", "heavy")  # `textured_background`'s clutter levels
+SHADOW_SOFTNESS_PX = 0.0  # Gaussian blur (pixels) of a cast shadow's edge (0: the hard edge of a small light)
+EXPOSURE_PERIOD = 40.0  # frames per cycle of `exposure_gains`' drift
 
 
 def _base_grey() -> np.ndarray:
@@ -244,7 +260,13 @@ def _segment_outlines(
     """
     starts, ends, _ = (np.asarray(a, dtype=np.float64) for a in _geometry(body, np.asarray(pose, np.float32)))
     pts = _circle_points(starts, ends, np.asarray(body.seg_radii, dtype=np.float64))  # (S, 2m, 3)
-    mids = 0.5 * (starts + ends)
+    return _outlines(pts, 0.5 * (starts + ends), cameras, supersample)
+
+
+def _outlines(pts: np.ndarray, mids: np.ndarray, cameras: Cameras, supersample: int):
+    """Per camera, `(index, depth of mids[index], outline)` of the convex hull of each point set `pts[index]`
+    (S, P, 3) — exact for a set whose hull's image is the hull of its points' images (a cone, a planar
+    polygon) — as `_segment_outlines` describes."""
     s = int(supersample)
     scale = np.array([[s, 0.0, (s - 1) / 2.0], [0.0, s, (s - 1) / 2.0], [0.0, 0.0, 1.0]])
     Ks, ds, Rs, ts = (np.asarray(a, dtype=np.float64) for a in (cameras.K, cameras.dist, cameras.R, cameras.t))
@@ -257,7 +279,7 @@ def _segment_outlines(
         distorted = bool(np.any(d != 0))
         step = _EDGE_STEP_PX / (s * max(K[0, 0], K[1, 1]))
         out = []
-        for i in range(len(SEGMENT_NAMES)):
+        for i in range(len(pts)):
             z = Xc[i, :, 2]
             if not np.all(z > NEAR_MM):
                 continue
@@ -272,6 +294,23 @@ def _segment_outlines(
             out.append((i, float(depth[i, 2]), np.round(uv * (1 << _SHIFT)).astype(np.int32)))
         views.append(out)
     return views
+
+
+def _shadow_outlines(body: Body, cameras: Cameras, pose, supersample: int, light: np.ndarray, floor: float):
+    """Per camera, the outlines of each segment's shadow on the floor plane z = `floor` (mm), cast by a distant
+    light in direction `light` (unit, towards the light, pointing up).
+
+    Each end-circle point is moved along `-light` down to the floor (points at or below the floor stay where
+    they are, flattened onto it). A parallel projection maps the cone — the convex hull of its end circles — to
+    the convex hull of the moved points, a flat convex polygon, whose image is again the hull of its points'
+    images: `_outlines` draws it exactly.
+    """
+    starts, ends, _ = (np.asarray(a, dtype=np.float64) for a in _geometry(body, np.asarray(pose, np.float32)))
+    pts = _circle_points(starts, ends, np.asarray(body.seg_radii, dtype=np.float64))
+    drop = np.maximum(pts[..., 2] - floor, 0.0) / light[2]
+    flat = pts - drop[..., None] * light
+    flat[..., 2] = floor
+    return _outlines(flat, flat.mean(1), cameras, supersample)
 
 
 def _check_supersample(supersample: int) -> int:
@@ -311,13 +350,16 @@ def textured_background(image_size: tuple[int, int], seed: int | Sequence[int] =
     """A textured mid-grey plate `(H, W)` uint8: multi-scale smoothed noise plus rectangles as clutter.
 
     `clutter="low"` gives a few faint rectangles, `"high"` many contrasting ones and stronger texture (harder
-    background subtraction and edge cues). Deterministic in `seed` (an int or a sequence of ints).
+    background subtraction and edge cues), `"heavy"` the same plate as `"high"` with 5–7 large dark (20–55)
+    and light (200–240) boxes over its middle, where the subject stands in a ring of cameras aimed at it: a
+    light shirt over a light box and dark gaps between boxes. Deterministic in `seed` (an int or a sequence
+    of ints).
     """
-    if clutter not in ("low", "high"):
-        raise ValueError(f"clutter must be 'low' or 'high', got {clutter!r}")
+    if clutter not in CLUTTER_LEVELS:
+        raise ValueError(f"clutter must be one of {', '.join(map(repr, CLUTTER_LEVELS))}, got {clutter!r}")
     w, h = image_size
     rng = np.random.default_rng(seed)
-    high = clutter == "high"
+    high = clutter in ("high", "heavy")
     img = np.full((h, w), 120.0, dtype=np.float32)
     # Coarse blotches (a scale of ~1/8 of the image) and fine grain, so edges and differences have texture.
     coarse = rng.normal(0.0, 1.0, (max(h // 40, 2), max(w // 40, 2))).astype(np.float32)
@@ -332,6 +374,14 @@ def textured_background(image_size: tuple[int, int], seed: int | Sequence[int] =
         sub[:] = 0.35 * sub + 0.65 * grey  # keep some of the texture on the object
         if high:
             cv2.rectangle(img, (x0, y0), (x0 + rw, y0 + rh), float(rng.uniform(20, 235)), 1)
+    if clutter == "heavy":  # drawn after the "high" plate's draws, so that plate is kept underneath
+        for k in range(int(rng.integers(5, 8))):
+            rw, rh = int(rng.integers(w // 6, w // 3 + 1)), int(rng.integers(h // 4, h // 2 + 1))
+            x0 = int(rng.uniform(0.25, 0.75) * w) - rw // 2
+            y0 = int(rng.uniform(0.2, 0.8) * h) - rh // 2
+            grey = float(rng.uniform(20, 55) if k % 2 == 0 else rng.uniform(200, 240))
+            sub = img[max(y0, 0) : y0 + rh, max(x0, 0) : x0 + rw]
+            sub[:] = 0.25 * sub + 0.75 * grey
     img = cv2.GaussianBlur(img, (0, 0), 0.7)
     return np.clip(np.round(img), 0, 255).astype(np.uint8)
 
@@ -365,10 +415,45 @@ def _as_backgrounds(background, cameras: Cameras, plate_seed) -> np.ndarray:
     return bg.astype(np.float32)
 
 
-def _render_grey(body, cameras, pose, bgs, light, rng, noise_sigma, blur_sigma, s):
-    """Grey images and the silhouettes they were drawn with (both (C, H, W) uint8)."""
-    light = np.asarray(light, dtype=np.float64)
-    light = light / np.linalg.norm(light)
+def _light(light, what: str = "light") -> np.ndarray:
+    v = np.asarray(light, dtype=np.float64).reshape(-1)
+    n = float(np.linalg.norm(v)) if v.shape == (3,) and np.all(np.isfinite(v)) else 0.0
+    if n == 0.0:
+        raise ValueError(f"{what} must be a finite, non-zero 3-vector, got {light!r}")
+    return v / n
+
+
+def _shadow_factors(body, cameras, pose, s, light, floor, strength) -> np.ndarray | None:
+    """(C, H, W) float32 factor the plate is multiplied by: 1 − `strength` in the body's floor shadow, 1 elsewhere
+    (None when `strength` is 0). The shadow's coverage is anti-aliased like the silhouettes and blurred by
+    `SHADOW_SOFTNESS_PX` (a penumbra)."""
+    if strength == 0:
+        return None
+    out = []
+    for outlines in _shadow_outlines(body, cameras, pose, s, light, floor):
+        a = _coverage(outlines, cameras.image_size, s)
+        if SHADOW_SOFTNESS_PX > 0:
+            a = cv2.GaussianBlur(a, (0, 0), SHADOW_SOFTNESS_PX)
+        out.append(1.0 - np.float32(strength) * a)
+    return np.stack(out)
+
+
+def shadow_direction(shadow: float, shadow_light, light) -> np.ndarray:
+    """The shadow's light direction (unit), after checking `shadow` (strength) and that the light is above."""
+    if not (np.isfinite(shadow) and 0.0 <= shadow < 1.0):
+        raise ValueError(f"shadow (strength: 1 − the darkening factor) must be in [0, 1), got {shadow!r}")
+    d = _light(light if shadow_light is None else shadow_light, "shadow_light")
+    if shadow > 0 and d[2] < 0.1:
+        raise ValueError(f"shadow_light must point up, at least ~6° above the floor (z >= 0.1), got {d.tolist()}")
+    return d
+
+
+def _render_grey(body, cameras, pose, bgs, light, rng, noise_sigma, blur_sigma, s, shadow=None, gains=None):
+    """Grey images and the silhouettes they were drawn with (both (C, H, W) uint8).
+
+    `shadow`: (C, H, W) factors the plates are multiplied by (a cast shadow) or None; `gains`: (C,) exposure
+    gains of the whole image, before blur and noise, or None."""
+    light = _light(light)
     shade = _shades(body, pose, light)
     size = cameras.image_size
     w, h = size
@@ -379,8 +464,13 @@ def _render_grey(body, cameras, pose, bgs, light, rng, noise_sigma, blur_sigma, 
         for i, _, poly in sorted(outlines, key=lambda o: -o[1]):
             cv2.fillPoly(canvas, [poly], int(round(shade[i])), lineType=cv2.LINE_8, shift=_SHIFT)
         alpha = _coverage(outlines, size, s)
+        # A cast shadow lowers the light reaching the floor: the plate times a factor, its texture kept; the
+        # subject is drawn over it.
+        bg = bgs[c] if shadow is None else bgs[c] * shadow[c]
         # Premultiplied composite: the downsampled canvas already holds alpha x (mean grey of covered part).
-        img = bgs[c] * (1.0 - alpha) + _downsample(canvas.astype(np.float32), size)
+        img = bg * (1.0 - alpha) + _downsample(canvas.astype(np.float32), size)
+        if gains is not None:
+            img = img * np.float32(gains[c])
         if blur_sigma > 0:
             img = cv2.GaussianBlur(img, (0, 0), blur_sigma)
         if noise_sigma > 0:
@@ -396,11 +486,14 @@ def render_grey(
     pose,
     *,
     background=None,
-    light: Sequence[float] = (0.4, -0.3, 0.85),
+    light: Sequence[float] = DEFAULT_LIGHT,
     seed: int | None = None,
     noise_sigma: float = 0.0,
     blur_sigma: float = 0.0,
     supersample: int = 1,
+    shadow: float = 0.0,
+    shadow_light: Sequence[float] | None = None,
+    floor: float = 0.0,
 ) -> np.ndarray:
     """Shaded grey images `(C, H, W)` uint8 of the cone model in pose `pose` (31,).
 
@@ -413,13 +506,29 @@ def render_grey(
     - `noise_sigma`: Gaussian sensor noise (grey levels), added after the blur.
     - `blur_sigma`: Gaussian optical blur (pixels) of the whole image.
     - `supersample`: draw `s` times larger and average down, for anti-aliased segment borders.
+    - `shadow`: strength of the body's cast shadow on the floor plane z = `floor` (mm): the plate is multiplied
+      by 1 − `shadow` there (0: no shadow; `observe.silhouette_from_background` takes factors in
+      [`shadow_lo`, `shadow_hi`] = [0.3, 0.95] by default for shadow). `shadow_light`: the direction towards
+      the light that casts it (default `light`).
 
     Segments reaching behind a camera are left out, as in `render_silhouettes`.
     """
     s = _check_supersample(supersample)
+    sun = shadow_direction(shadow, shadow_light, light)
     bgs = _as_backgrounds(background, cameras, 0 if seed is None else seed)
     rng = np.random.default_rng(seed)
-    return _render_grey(body, cameras, pose, bgs, light, rng, noise_sigma, blur_sigma, s)[0]
+    factors = _shadow_factors(body, cameras, pose, s, sun, float(floor), shadow)
+    return _render_grey(body, cameras, pose, bgs, light, rng, noise_sigma, blur_sigma, s, factors)[0]
+
+
+def exposure_gains(n_frames: int, n_cameras: int, drift: float) -> np.ndarray:
+    """(frames, cameras) exposure gains of a slow auto-exposure drift: ``1 + drift · sin(2π f / EXPOSURE_PERIOD
+    + 2π c / cameras)`` (each camera at its own phase; all ones when `drift` is 0)."""
+    if not (np.isfinite(drift) and 0.0 <= drift <= 0.5):
+        raise ValueError(f"exposure_drift (the largest relative gain change) must be in [0, 0.5], got {drift!r}")
+    f = np.arange(n_frames)[:, None]
+    c = np.arange(n_cameras)[None, :]
+    return 1.0 + drift * np.sin(2.0 * np.pi * f / EXPOSURE_PERIOD + 2.0 * np.pi * c / max(n_cameras, 1))
 
 
 # --------------------------------------------------------------------------------------------------- sequences
@@ -435,21 +544,27 @@ def render_sequence(
     name: str = "synthetic",
     background_seed: int = 0,
     clutter: str = "low",
-    light: Sequence[float] = (0.4, -0.3, 0.85),
+    light: Sequence[float] = DEFAULT_LIGHT,
     noise_sigma: float = 1.5,
     blur_sigma: float = 0.6,
     supersample: int = 2,
     write_silhouettes: bool = False,
     joints: bool = True,
     source: str = "apsojax.render: truncated-cone body drawn over textured plates",
+    shadow: float = 0.0,
+    shadow_light: Sequence[float] | None = None,
+    floor: float = 0.0,
+    exposure_drift: float = 0.0,
 ) -> SequenceFolder:
     """Render `poses (F, 31)` in every camera and write a DATASET.md sequence folder at `path`.
 
     The `backgrounds/` plates are the scene without the subject, blurred like the frames but noise-free (as a
-    temporal median of an empty scene would be). `ground_truth/joints.npy` holds `joint_positions` of every
-    pose (if `joints`); `silhouettes/` the exact masks the frames were drawn with (if `write_silhouettes`).
-    Sensor noise is reproducible from `background_seed` and the frame index. Frames are rendered and
-    written one at a time. Returns the written sequence, opened (`apsojax.sequence.Sequence`).
+    temporal median of an empty scene would be); they hold neither the subject's cast shadow (`shadow`,
+    `shadow_light`, `floor`: as `render_grey`) nor the exposure drift (`exposure_drift`: each frame's gain, see
+    `exposure_gains`). `ground_truth/joints.npy` holds `joint_positions` of every pose (if `joints`);
+    `silhouettes/` the exact masks the frames were drawn with (if `write_silhouettes`; a shadow is not part
+    of them). Sensor noise is reproducible from `background_seed` and the frame index. Frames are rendered
+    and written one at a time. Returns the written sequence, opened (`apsojax.sequence.Sequence`).
     """
     from .sequence import write_sequence  # a sibling module; imported here so render works without it
 
@@ -457,6 +572,9 @@ def render_sequence(
     if poses.ndim != 2 or poses.shape[1] != 31:
         raise ValueError(f"poses must have shape (frames, 31), got {poses.shape}")
     s = _check_supersample(supersample)
+    sun = shadow_direction(shadow, shadow_light, light)
+    gains = exposure_gains(len(poses), cameras.n, exposure_drift)  # checks exposure_drift
+    gains = gains if exposure_drift > 0 else None
     plates = _plates(cameras.image_size, cameras.n, background_seed, clutter).astype(np.float32)
     blurred = np.stack([cv2.GaussianBlur(p, (0, 0), blur_sigma) if blur_sigma > 0 else p for p in plates])
     backgrounds = np.clip(np.round(blurred), 0, 255).astype(np.uint8)
@@ -464,7 +582,9 @@ def render_sequence(
     def frames() -> Iterator[np.ndarray]:
         for f, pose in enumerate(poses):
             rng = np.random.default_rng((int(background_seed), 1, f))
-            yield _render_grey(body, cameras, pose, plates, light, rng, noise_sigma, blur_sigma, s)[0]
+            factors = _shadow_factors(body, cameras, pose, s, sun, float(floor), shadow)
+            g = None if gains is None else gains[f]
+            yield _render_grey(body, cameras, pose, plates, light, rng, noise_sigma, blur_sigma, s, factors, g)[0]
 
     def silhouettes() -> Iterator[np.ndarray]:
         # Drawn again rather than kept from the frames: the same outlines and threshold give the same masks,

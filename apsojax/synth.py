@@ -27,7 +27,15 @@ from .body import SEGMENT_NAMES, Body, BodyDims
 from .cameras import Cameras
 from .ik import fit_sequence
 from .mocap import load_clip
-from .render import render_sequence, render_silhouettes, ring_cameras
+from .render import (
+    CLUTTER_LEVELS,
+    DEFAULT_LIGHT,
+    exposure_gains,
+    render_sequence,
+    render_silhouettes,
+    ring_cameras,
+    shadow_direction,
+)
 from .sequence import Sequence, load_sequence
 
 __all__ = ["RenderBody", "render_dims", "camera_target", "floor_height", "default_cameras", "sequence_from_bvh"]
@@ -168,6 +176,9 @@ def sequence_from_bvh(
     name: str | None = None,
     progress: bool = True,
     ik_starts: int = 8,
+    shadow: float = 0.0,
+    shadow_light=None,
+    exposure_drift: float = 0.0,
 ) -> Sequence:
     """Render a BVH clip into a DATASET.md sequence folder, with a render body unlike the tracked model.
 
@@ -180,7 +191,11 @@ def sequence_from_bvh(
     - `cameras`: the rig; default :func:`default_cameras` (640x480, k1 = −0.05, jitter from `seed`), moved
       back in steps of 15% (up to 3 times) if the subject is cut off in some frame.
     - `seed`: the render body's radii, the camera jitter, the background plates and the sensor noise.
-    - `clutter`, `noise_sigma`, `blur_sigma`: as `render_sequence` (defaults harder than the example's).
+    - `clutter`, `noise_sigma`, `blur_sigma`: as `render_sequence` (defaults harder than the example's);
+      `clutter` one of `render.CLUTTER_LEVELS` ("low", "high", "heavy").
+    - `shadow`, `shadow_light`: the body's cast shadow on the floor (:func:`floor_height`), as `render_grey`
+      (0: none; e.g. 0.45 multiplies the floor under the shadow by 0.55).
+    - `exposure_drift`: the largest relative exposure-gain change of the frames (`render.exposure_gains`; 0: none).
     - `name`: the sequence name (default ``cmu_<file stem>``).
     - `ik_starts`: starts of the inverse kinematics of each frame (`fit_sequence`'s `n_starts`).
 
@@ -192,6 +207,10 @@ def sequence_from_bvh(
     bvh_path, out_dir = Path(bvh_path), Path(out_dir)
     if out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())):
         raise FileExistsError(f"{out_dir}: exists and is not an empty folder; sequence_from_bvh does not overwrite")
+    if clutter not in CLUTTER_LEVELS:
+        raise ValueError(f"clutter must be one of {', '.join(map(repr, CLUTTER_LEVELS))}, got {clutter!r}")
+    shadow_direction(shadow, shadow_light, DEFAULT_LIGHT)  # before the fit: bad values fail at once
+    exposure_gains(1, 1, exposure_drift)
     joints, fps = load_clip(bvh_path, fps=fps, start=start, stop=stop)
     if max_frames is not None:
         if max_frames < 1:
@@ -252,12 +271,17 @@ def sequence_from_bvh(
         blur_sigma=blur_sigma,
         joints=False,
         source=source,
+        shadow=shadow,
+        shadow_light=shadow_light,
+        floor=floor_height(joints),
+        exposure_drift=exposure_drift,
     )
     (partial / "ground_truth").mkdir(exist_ok=True)
     np.save(partial / "ground_truth" / "joints.npy", np.asarray(joints, dtype=np.float32))
     np.save(partial / "render_poses.npy", poses)
     rb.dims.to_yaml(partial / "render_body.yaml")
-    readme = _readme(name, bvh_path, file_frames, fps, rb, rms, cameras, cut, seed, clutter, noise_sigma, blur_sigma)
+    looks = dict(clutter=clutter, noise=noise_sigma, blur=blur_sigma, shadow=shadow, exposure_drift=exposure_drift)
+    readme = _readme(name, bvh_path, file_frames, fps, rb, rms, cameras, cut, seed, looks)
     (partial / "README.md").write_text(readme, encoding="utf-8")
     if out_dir.exists():
         out_dir.rmdir()  # empty (checked above)
@@ -277,7 +301,17 @@ def _file_frames(bvh_path: Path, start: int, fps: float, n: int) -> str:
     return f"{start} onwards, {n} frames interpolated at {fps:g} fps from {src:g} fps"
 
 
-def _readme(name, bvh_path, file_frames, fps, rb: RenderBody, rms, cameras, cut, seed, clutter, noise, blur) -> str:
+def _readme(name, bvh_path, file_frames, fps, rb: RenderBody, rms, cameras, cut, seed, looks) -> str:
+    clutter, noise, blur = looks["clutter"], looks["noise"], looks["blur"]
+    extras = []
+    if looks["shadow"] > 0:
+        extras.append(
+            f"a cast shadow of the body on the floor (the plate times {1 - looks['shadow']:.2f} under it; not in "
+            "`backgrounds/`)"
+        )
+    if looks["exposure_drift"] > 0:
+        extras.append(f"an exposure drift (frame gains within 1 ± {looks['exposure_drift']:g}, not in `backgrounds/`)")
+    extra = ("; " + " and ".join(extras)) if extras else ""
     rows = []
     for s in SEGMENT_NAMES:
         a, b = rb.tracked.radii[s]
@@ -306,7 +340,7 @@ Synthetic multi-view sequence made by `apsojax.synth.sequence_from_bvh` from rea
   the drawn pose exactly would still score about that much error.
 - Images: {cameras.n} cameras {w}x{h}, fx = {float(cameras.K[0, 0, 0]):.0f} px, k1 = {float(cameras.dist[0, 0]):.3f},
   on a ring of about {ring:.0f} mm radius; background clutter `{clutter}`, optical blur sigma {blur:g} px, sensor
-  noise sigma {noise:g} grey levels, seed {seed}. `backgrounds/` holds the empty plates (blurred, noise-free).
+  noise sigma {noise:g} grey levels, seed {seed}{extra}. `backgrounds/` holds the empty plates (blurred, noise-free).
   {inside}
 
 ## The render body differs from apsojax's default model

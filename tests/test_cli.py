@@ -273,6 +273,30 @@ def test_render_bad_bvh(tmp_path, capsys):
     assert "bad.bvh" in line
 
 
+@pytest.mark.parametrize(
+    "flags, word",
+    [
+        (["--shadow", "1.5"], "--shadow"),
+        (["--exposure-drift", "nan"], "--exposure-drift"),
+        (["--clutter", "x"], "--clutter"),
+    ],
+)
+def test_render_bad_looks(tmp_path, capsys, flags, word):
+    bvh = tmp_path / "walk.bvh"
+    bvh.write_text("HIERARCHY\n")
+    line = _one_error_line(capsys, main(["render", str(bvh), "--out", str(tmp_path / "seq"), *flags]))
+    assert word in line and not (tmp_path / "seq").exists()
+
+
+def test_render_clutter_choices_are_the_renderers():
+    from apsojax.cli import build_parser
+    from apsojax.render import CLUTTER_LEVELS
+
+    (render,) = [a for a in build_parser()._subparsers._group_actions[0].choices.items() if a[0] == "render"]
+    (clutter,) = [a for a in render[1]._actions if a.dest == "clutter"]
+    assert tuple(clutter.choices) == CLUTTER_LEVELS
+
+
 def test_overlay(run_dir, example_path, tmp_path):
     out = tmp_path / "overlay"
     assert main(["overlay", str(run_dir), "--sequence", str(example_path), "--out", str(out), "--no-mp4"]) == 0

@@ -255,3 +255,93 @@ def test_render_sequence_round_trip(tmp_path, body, cams, standing):
 def test_render_sequence_rejects_bad_poses(tmp_path, body, cams):
     with pytest.raises(ValueError, match="poses"):
         render_sequence(tmp_path / "bad", body, cams, np.zeros((2, 30)))
+
+
+# ------------------------------------------------------------------------------------ cast shadow and clutter
+
+
+def _floor(body, pose) -> float:
+    """A floor just under the lower ankle."""
+    j = np.asarray(joint_positions(body, pose))
+    return float(min(j[11, 2], j[14, 2]) - 60.0)
+
+
+def test_cast_shadow_darkens_the_floor_only(body, cams, standing):
+    kw = dict(seed=3, supersample=2)
+    plain = render_grey(body, cams, standing, **kw).astype(int)
+    shadowed = render_grey(body, cams, standing, shadow=0.45, floor=_floor(body, standing), **kw)
+    np.testing.assert_array_equal(
+        shadowed, render_grey(body, cams, standing, shadow=0.45, floor=_floor(body, standing), **kw)
+    )
+    # wholly covered pixels: the same over a black and a white plate
+    covered = render_grey(body, cams, standing, background=np.zeros(SIZE[::-1]), supersample=2) == render_grey(
+        body, cams, standing, background=np.full(SIZE[::-1], 255.0), supersample=2
+    )
+    shadowed = shadowed.astype(int)
+    deepest = []
+    for c in range(cams.n):
+        inside = covered[c]
+        np.testing.assert_array_equal(shadowed[c][inside], plain[c][inside])  # the person is drawn over it
+        darker, brighter = shadowed[c] < plain[c], shadowed[c] > plain[c]
+        assert not brighter.any()
+        assert not (darker & inside).any()
+        rows = np.flatnonzero(darker.any(1))
+        # on the floor, near the feet: below the image of the hips (the far background is untouched)
+        hips = float(np.asarray(joint_positions(body, standing))[0, 2])
+        top = _project(cams, c, [[standing[0], standing[1], hips]])[0, 1]
+        assert rows.size == 0 or rows.min() > top
+        # the shadow multiplies the plate by a factor >= 1 − strength (1 − strength in the umbra; its edge is
+        # soft), so the texture is kept; rounding moves a ratio by < 0.8 / 60 where the plate is > 60
+        dark = darker & (plain[c] > 60)
+        if dark.any():
+            ratio = shadowed[c][dark] / plain[c][dark]
+            assert ratio.min() > 0.55 - 0.8 / 60
+            deepest.append(float(ratio.min()))
+    assert min(deepest) < 0.55 + 0.8 / 60  # an umbra somewhere
+    assert sum((shadowed < plain).sum((1, 2)) > 30) >= 2  # shadows of a real size, seen in more than one view
+    # a floor far below (a light low on the horizon would put it out of view) or no strength: no shadow
+    np.testing.assert_array_equal(render_grey(body, cams, standing, shadow=0.0, **kw), plain)
+    with pytest.raises(ValueError, match="shadow"):
+        render_grey(body, cams, standing, shadow=1.2)
+    with pytest.raises(ValueError, match="shadow_light"):
+        render_grey(body, cams, standing, shadow=0.4, shadow_light=(1.0, 0.0, -0.2))
+
+
+def test_render_sequence_shadow_and_drift_keep_masks_and_plates(tmp_path, body, cams, standing):
+    from apsojax.sequence import load_sequence
+
+    poses = np.stack([standing, standing])
+    poses[1, 0] += 60.0
+    kw = dict(name="tiny", write_silhouettes=True, supersample=1)
+    plain = load_sequence(render_sequence(tmp_path / "plain", body, cams, poses, **kw).path)
+    floor = _floor(body, standing)
+    odd = render_sequence(tmp_path / "odd", body, cams, poses, shadow=0.45, floor=floor, exposure_drift=0.2, **kw)
+    odd = load_sequence(odd.path)
+    np.testing.assert_array_equal(odd.backgrounds(), plain.backgrounds())  # the empty scene: no shadow, no drift
+    for f in range(2):
+        np.testing.assert_array_equal(odd.silhouettes(f), plain.silhouettes(f))
+        np.testing.assert_array_equal(odd.silhouettes(f), render_silhouettes(body, cams, poses[f]))
+        assert not np.array_equal(odd.images(f), plain.images(f))
+    with pytest.raises(ValueError, match="exposure_drift"):
+        render_sequence(tmp_path / "bad", body, cams, poses, exposure_drift=0.9)
+
+
+def test_exposure_gains():
+    from apsojax.render import exposure_gains
+
+    g = exposure_gains(40, 4, 0.15)
+    assert g.shape == (40, 4) and np.all(np.abs(g - 1.0) <= 0.15 + 1e-12) and g.max() > 1.1 and g.min() < 0.9
+    assert not np.allclose(g[:, 0], g[:, 1])  # each camera drifts on its own
+    np.testing.assert_array_equal(exposure_gains(5, 2, 0.0), np.ones((5, 2)))
+
+
+def test_heavy_clutter_adds_large_dark_and_light_boxes():
+    w, h = 320, 240
+    high = textured_background((w, h), seed=4, clutter="high").astype(int)
+    heavy = textured_background((w, h), seed=4, clutter="heavy").astype(int)
+    np.testing.assert_array_equal(heavy, textured_background((w, h), seed=4, clutter="heavy"))
+    middle = (slice(h // 4, 3 * h // 4), slice(w // 4, 3 * w // 4))
+    changed = heavy != high
+    assert changed[middle].mean() > 0.3  # large boxes over the middle
+    assert changed[: h // 20].mean() < changed[middle].mean()
+    assert (heavy[middle] < 70).mean() > 0.05 and (heavy[middle] > 190).mean() > 0.05

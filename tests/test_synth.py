@@ -98,3 +98,13 @@ def test_refuses_to_overwrite(walk, cmu_path):
     _, out, _ = walk
     with pytest.raises(FileExistsError):
         sequence_from_bvh(cmu_path / "02_01.bvh", out, max_frames=1, progress=False)
+
+
+@pytest.mark.parametrize(
+    "kw, word",
+    [({"clutter": "medium"}, "clutter"), ({"shadow": -0.1}, "shadow"), ({"exposure_drift": 2.0}, "exposure_drift")],
+)
+def test_bad_looks_fail_before_the_fit(cmu_path, tmp_path, kw, word):
+    with pytest.raises(ValueError, match=word):
+        sequence_from_bvh(cmu_path / "02_01.bvh", tmp_path / "s", max_frames=1, progress=False, **kw)
+    assert not (tmp_path / "s").exists() and not (tmp_path / "s.partial").exists()
