@@ -1,6 +1,6 @@
 """Robustness suite (issue 9, item 5): every bundled CMU clip, rendered by `apsojax.synth` with a body unlike the
-tracked model, under low, high and heavy clutter, a cast shadow and an exposure drift; every method variant,
-K trials each, from frame 0's ground truth, with the default configuration a new user gets.
+tracked model over low clutter, plus variants with high and heavy clutter, a cast shadow and an exposure drift;
+every method variant, K trials each, from frame 0's ground truth, with the default configuration a new user gets.
 
     python experiments/robustness.py                                  # every sequence and variant, 30 frames, 5 trials
     python experiments/robustness.py --sequences walk02 kick_left --methods hpso apso_6.2 --frames 10 --trials 2
@@ -74,32 +74,44 @@ class Spec:
     seed: int
     start: int | None = None
     peak_in: tuple[int, int] | None = None
-    clutter: str = "high"
+    clutter: str = "low"
     shadow: float = 0.0
     exposure_drift: float = 0.0
     note: str = ""
 
 
-_WALK02 = Spec("02_01", "walk", 21, start=55, note="another window than the example's (file frames 101..217)")
-_PUNCH = Spec("02_05", "punch", 24, peak_in=(0, 464), note="the clip's fastest punch (largest joint speed)")
+# NOTE: the base clutter is "low". With "high" (`synth`'s default: 25-40 boxes of any grey from 40 to 220) the
+# light shirt vanishes over light boxes and background subtraction loses the torso in some view (IoU 0.45-0.68
+# against the exact masks on jog, punch and walk windows, against 0.96 with "low"): a loss there is in the images,
+# not in the search. The clutter variants below measure that separately; the report gives each sequence's IoU.
+_WALK02 = Spec("02_01", "walk", 21, start=55, clutter="low", note="another window than the example's (frames 101..217)")
+_PUNCH = Spec(
+    "02_05", "punch", 24, peak_in=(0, 464), clutter="low", note="the clip's fastest punch (largest joint speed)"
+)
 SEQUENCES: dict[str, Spec] = {
     "walk02": _WALK02,
-    "walk02_low": dataclasses.replace(_WALK02, clutter="low", note="walk02 with low clutter"),
+    "walk02_high": dataclasses.replace(_WALK02, clutter="high", note="walk02 with high clutter"),
     "walk02_shadow": dataclasses.replace(
         _WALK02, shadow=0.45, exposure_drift=0.1, note="walk02 with a cast shadow and an exposure drift"
     ),
-    "walk07": Spec("07_01", "walk", 22, start=10),
-    "jog": Spec("02_03", "jog", 23, start=10),
+    "walk07": Spec("07_01", "walk", 22, start=10, clutter="low"),
+    "jog": Spec("02_03", "jog", 23, start=10, clutter="low"),
     "punch_fast": _PUNCH,
-    "punch_fast_heavy": dataclasses.replace(_PUNCH, clutter="heavy", note="punch_fast in heavy clutter"),
-    "punch_mid": Spec("02_05", "punch", 25, peak_in=(150, 180)),
-    "punch_late": Spec("02_05", "punch", 26, peak_in=(380, 395)),
-    "run": Spec("09_01", "run", 27, start=5),
-    "run_shadow": Spec("09_01", "run", 27, start=5, shadow=0.45, note="run with a cast shadow"),
+    "punch_fast_high": dataclasses.replace(_PUNCH, clutter="high", note="punch_fast with high clutter"),
+    "punch_fast_heavy": dataclasses.replace(
+        _PUNCH, clutter="heavy", note="punch_fast in heavy clutter (large dark and light boxes behind the person)"
+    ),
+    "punch_mid": Spec("02_05", "punch", 25, peak_in=(150, 180), clutter="low"),
+    "punch_late": Spec("02_05", "punch", 26, peak_in=(380, 395), clutter="low"),
+    "run": Spec("09_01", "run", 27, start=5, clutter="low"),
     # NOTE: 135_04 holds three front kicks, right / left / right (foot peaks near 30-fps frames 90, 140, 200,
     # feet up to ~1.2 m, 6-10 m/s); "both kicks" = one per leg: the left and the faster right one.
-    "kick_right": Spec("135_04", "kick", 28, peak_in=(190, 215), note="right front kick (the clip's fastest)"),
-    "kick_left": Spec("135_04", "kick", 29, peak_in=(130, 160), note="left front kick"),
+    "kick_right": Spec(
+        "135_04", "kick", 28, peak_in=(190, 215), clutter="low", note="right front kick (the faster right one)"
+    ),
+    "kick_left": Spec(
+        "135_04", "kick", 29, peak_in=(130, 160), clutter="low", note="left front kick (the clip's fastest joint speed)"
+    ),
 }
 
 
@@ -140,7 +152,8 @@ def make_sequence(name: str, spec: Spec, frames: int, data: Path):
     bvh = CMU / f"{spec.clip}.bvh"
     ratio = load_bvh(bvh).fps / FPS
     start = 1 + int(round(first * ratio))  # file frame (frame 0 of a CMU file is its rest pose)
-    folder = data / "sequences" / f"{name}_f{first}_n{n}_{_key(dataclasses.asdict(spec))}"
+    looks = {k: v for k, v in dataclasses.asdict(spec).items() if k != "note"}
+    folder = data / "sequences" / f"{name}_f{first}_n{n}_{_key(looks)}"
     if (folder / "sequence.yaml").is_file():
         return load_sequence(folder), first, 0.0
     t0 = time.perf_counter()
@@ -266,7 +279,9 @@ def report(args, argv, seq_rows, results, diffs, total_s, render_s) -> str:
     first = next((r for r in seq_rows if "seq" in r), None)
     size = f"{first['seq'].image_size[0]}x{first['seq'].image_size[1]}" if first else "?"
     scale = (
-        "FULL RUN"
+        "RENDERED AND CHECKED ONLY (--render-only): no tracking"
+        if args.render_only
+        else "FULL RUN"
         if args.frames >= 30 and args.trials >= 5 and set(args.sequences) == set(SEQUENCES)
         else f"SMALL-SCALE RUN ({args.frames} frames, {args.trials} trials, {len(args.sequences)} of "
         f"{len(SEQUENCES)} sequences): a check that the suite runs end to end, not its result"

@@ -23,7 +23,7 @@ def test_sequences_cover_every_bundled_clip_and_look():
     specs = list(suite.SEQUENCES.values())
     assert {s.clutter for s in specs} == set(CLUTTER_LEVELS)
     assert any(s.shadow > 0 for s in specs) and any(s.exposure_drift > 0 for s in specs)
-    assert sum(s.motion == "punch" and s.clutter == "high" for s in specs) >= 3
+    assert sum(s.motion == "punch" and s.clutter == "low" for s in specs) >= 3  # three windows, same looks
 
 
 def test_fastest_punch_and_both_kicks_are_in_their_windows():
