@@ -78,6 +78,7 @@ class Spec:
     shadow: float = 0.0
     exposure_drift: float = 0.0
     note: str = ""
+    bundled: bool = False  # the bundled example sequence itself (apsojax.EXAMPLE), not rendered here
 
 
 # NOTE: the base clutter is "low". With "high" (`synth`'s default: 25-40 boxes of any grey from 40 to 220) the
@@ -89,6 +90,9 @@ _PUNCH = Spec(
     "02_05", "punch", 24, peak_in=(0, 464), clutter="low", note="the clip's fastest punch (largest joint speed)"
 )
 SEQUENCES: dict[str, Spec] = {
+    "example": Spec(
+        "02_01", "walk", 0, start=25, bundled=True, note="the bundled example as it is (capsules, its own renderer)"
+    ),
     "walk02": _WALK02,
     "walk02_high": dataclasses.replace(_WALK02, clutter="high", note="walk02 with high clutter"),
     "walk02_shadow": dataclasses.replace(
@@ -145,9 +149,12 @@ def _key(obj) -> str:
 
 def make_sequence(name: str, spec: Spec, frames: int, data: Path):
     """The cached sequence (rendered on first use at the DATASET.md default size, 4 views 640x480)."""
+    from apsojax import EXAMPLE
     from apsojax.sequence import load_sequence
     from apsojax.synth import sequence_from_bvh
 
+    if spec.bundled:
+        return load_sequence(EXAMPLE), int(spec.start), 0.0
     first, n = window(spec, frames)
     bvh = CMU / f"{spec.clip}.bvh"
     ratio = load_bvh(bvh).fps / FPS
@@ -178,6 +185,8 @@ def silhouette_check(seq, picks: int = 3) -> dict:
     cached = Path(seq.path) / "silhouette_iou.json"
     if cached.is_file():
         return json.loads(cached.read_text())
+    if not (Path(seq.path) / "render_body.yaml").is_file():  # the bundled example: its masks are kept apart
+        return _example_iou(seq, picks)
     from apsojax.body import Body, BodyDims
     from apsojax.observe import ObserveConfig, silhouette_from_background
     from apsojax.render import render_silhouettes
@@ -195,6 +204,28 @@ def silhouette_check(seq, picks: int = 3) -> dict:
     out = {"min": min(ious), "mean": float(np.mean(ious)), "frames": picks, "views": seq.cameras.n}
     cached.write_text(json.dumps(out))
     return out
+
+
+def _example_iou(seq, picks: int) -> dict | None:
+    """`silhouette_check` for the bundled example, against its exact masks in the shared data (None without)."""
+    import cv2
+
+    from apsojax.observe import ObserveConfig, silhouette_from_background
+
+    truth = Path("/work/shared/data/example_walk_truth/silhouettes")
+    if not truth.is_dir():
+        return None
+    plates, ious = seq.backgrounds(), []
+    for f in np.unique(np.linspace(0, seq.n_frames - 1, picks).round().astype(int)):
+        images = seq.images(int(f))
+        for c, cam in enumerate(seq.camera_names):
+            exact = cv2.imread(str(truth / cam / f"{f:06d}.png"), cv2.IMREAD_GRAYSCALE)
+            if exact is None:
+                return None
+            exact = exact > 0
+            got = silhouette_from_background(images[c], plates[c], ObserveConfig()) > 0
+            ious.append(float((got & exact).sum() / max((got | exact).sum(), 1)))
+    return {"min": min(ious), "mean": float(np.mean(ious)), "frames": picks, "views": seq.cameras.n}
 
 
 def run_variant(seq, overrides: dict, base_config, trials: int, seed: int, frames: int, progress: bool) -> dict:
@@ -271,6 +302,10 @@ def differences(results: dict, seqs: list[str], n_resamples: int, seed: int) -> 
     return rows
 
 
+def _finite(x):
+    return x if x is not None and np.isfinite(x) else None
+
+
 def _cell(x, fmt: str) -> str:
     return "—" if x is None else f"{x:{fmt}}"
 
@@ -295,7 +330,8 @@ def report(args, argv, seq_rows, results, diffs, total_s, render_s) -> str:
         f"{total_s / 60:.1f} min in all, of which rendering {render_s / 60:.1f} min.",
         "",
         f"- Machine: {machine()}; commit {git_commit()}.",
-        f"- Every sequence: 4 views {size} (the DATASET.md default size), rendered by `apsojax.synth.sequence_from_bvh`"
+        f"- Every sequence but `example` (the bundled one, as it is): 4 views {size} (the DATASET.md default size),"
+        " rendered by `apsojax.synth.sequence_from_bvh`"
         " from the CMU clip with a drawn body unlike the tracked model (radii, torso, head, hands, feet), noise σ 2,"
         " blur σ 0.7, lens distortion; ground truth = the mocap joints. Tracking starts from the IK of frame 0's ground"
         " truth with the default configuration (body lengths from frame 0's joints, radii calibrated on frame 0's"
@@ -319,11 +355,12 @@ def report(args, argv, seq_rows, results, diffs, total_s, render_s) -> str:
                 f"{r['failed']} |"
             )
             continue
-        iou = r["iou"]
+        iou = r["iou"] or {"min": float("nan"), "mean": float("nan")}
         lines.append(
             f"| {r['name']} | {spec.clip} | {spec.motion} | {r['first']}..{r['first'] + r['seq'].n_frames - 1} | "
             f"{r['seq'].n_frames} | {spec.clutter} | {spec.shadow or '—'} | {spec.exposure_drift or '—'} | "
-            f"{spec.seed} | {r['speed'] / 1000:.1f} | {r['ik_rms']:.1f} | {iou['min']:.3f} / {iou['mean']:.3f} | "
+            f"{spec.seed} | {r['speed'] / 1000:.1f} | {_cell(_finite(r['ik_rms']), '.1f')} | "
+            f"{_cell(_finite(iou['min']), '.3f')} / {_cell(_finite(iou['mean']), '.3f')} | "
             f"{spec.note} |"
         )
     lines += [
@@ -361,7 +398,7 @@ def report(args, argv, seq_rows, results, diffs, total_s, render_s) -> str:
     lines += [
         "Mean of the per-sequence means; worst of the worst frames; lost (trial, frame) pairs summed; evaluations "
         "relative to HPSO on the same sequences. Issue 9's bar for default APSO: every sequence ≤ 35 mm and no frame "
-        "above 100 mm, walks ≤ 25 mm, ≤ 0.7× HPSO's evaluations.",
+        "above 100 mm, walks ≤ 25 mm (the example ≤ 20 mm), ≤ 0.7× HPSO's evaluations.",
         "",
         "| variant | sequences | mean error mm | worst sequence (mean mm) | worst frame mm | lost frames | "
         "sequences ≤ 35 mm and none lost | walks ≤ 25 mm | evaluations × HPSO |",
@@ -495,7 +532,7 @@ def main(argv=None) -> int:
             row["iou"] = silhouette_check(seq)
             _say(
                 f"{name}: {seq.n_frames} frames from 30-fps frame {first} of {spec.clip} "
-                f"(rendered in {secs:.0f} s; silhouette IoU min {row['iou']['min']:.3f})"
+                f"(rendered in {secs:.0f} s; silhouette IoU min {(row['iou'] or {'min': float('nan')})['min']:.3f})"
             )
         except Exception as e:  # reported as a failed row
             row["failed"] = f"{type(e).__name__}: {e}".splitlines()[0]
