@@ -49,6 +49,8 @@ FPS = 30.0
 LOST_MM = 100.0  # a frame whose mean joint error is above this counts as lost (issue 9's bar)
 RENDER_FRAMES = 30  # every sequence is rendered this long (or --frames, if longer); --frames tracks its first frames
 LEAD_IN = 10  # frames before a `peak_in` window's fastest frame
+# The bundled example's exact silhouettes (kept out of the package, so a tracker cannot read them by accident).
+EXAMPLE_MASKS = Path("/work/shared/data/example_walk_truth/silhouettes")
 
 # name -> RunConfig overrides (dotted keys of a config YAML). One line per variant.
 VARIANTS: dict[str, dict] = {
@@ -212,7 +214,7 @@ def _example_iou(seq, picks: int) -> dict | None:
 
     from apsojax.observe import ObserveConfig, silhouette_from_background
 
-    truth = Path("/work/shared/data/example_walk_truth/silhouettes")
+    truth = EXAMPLE_MASKS
     if not truth.is_dir():
         return None
     plates, ious = seq.backgrounds(), []
