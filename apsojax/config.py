@@ -6,6 +6,7 @@ fitness: {silhouette: symmetric, ...}           # FitnessConfig (static)
 pso:     {c1: 2.0, c2: 2.0, ...}                # PSOParams (arrays: no recompilation)
 apso:    {w0: 0.5, w1: 1.2, w2: 2.0, thresholds: null}
 hpso:    {inertia: 2.0, range_scale: 1.0, bound_factor: 2.0}
+apf:     {survival: 0.5, spread: 0.1}           # the annealed particle filter baseline (arrays)
 observe: {diff_threshold: 18.0, ...}            # ObserveConfig (host side)
 body: null                                      # BodyDims YAML, or null: estimate from the ground truth
 ```
@@ -50,6 +51,7 @@ __all__ = [
     "PSOSettings",
     "APSOSettings",
     "HPSOSettings",
+    "APFSettings",
     "load_config",
     "dump_config",
     "DEFAULT_CONFIG",
@@ -114,12 +116,23 @@ class HPSOSettings:
     bound_factor: float = _setting(_CREATE["bound_factor"], gt=0, inf=True)
 
 
+@dataclasses.dataclass(frozen=True)
+class APFSettings:
+    """The annealed particle filter's coefficients (`apsojax.apf`): the target survival rate α per layer and
+    the layer-0 noise as a fraction of each DOF's half-range; defaults from
+    :meth:`apsojax.track.TrackerParams.create`."""
+
+    survival: float = _setting(_CREATE["apf_survival"], gt=0, le=1)
+    spread: float = _setting(_CREATE["apf_spread"], gt=0)
+
+
 SECTION_TYPES: dict[str, type] = {
     "tracker": TrackerConfig,
     "fitness": FitnessConfig,
     "pso": PSOSettings,
     "apso": APSOSettings,
     "hpso": HPSOSettings,
+    "apf": APFSettings,
     "observe": ObserveConfig,
 }
 """The dataclass each section's keys are the fields of (`tracker` without its nested `fitness`)."""
@@ -255,7 +268,7 @@ class RunConfig:
 
     - `tracking`: :class:`apsojax.track.TrackerConfig` (its `fitness` is the `fitness:` section).
     - `observe`: :class:`apsojax.observe.ObserveConfig`.
-    - `pso`, `apso`, `hpso`: the coefficients that go into :class:`apsojax.track.TrackerParams`.
+    - `pso`, `apso`, `hpso`, `apf`: the coefficients that go into :class:`apsojax.track.TrackerParams`.
     - `body`: path of a BodyDims YAML, or None to estimate the body from the sequence's ground truth.
     - `source`: the file the configuration was read from (None: defaults and overrides only).
     """
@@ -265,6 +278,7 @@ class RunConfig:
     pso: PSOSettings = PSOSettings()
     apso: APSOSettings = APSOSettings()
     hpso: HPSOSettings = HPSOSettings()
+    apf: APFSettings = APFSettings()
     body: str | None = None
     source: str | None = dataclasses.field(default=None, compare=False)
 
@@ -284,6 +298,7 @@ class RunConfig:
             "pso": self.pso,
             "apso": self.apso,
             "hpso": self.hpso,
+            "apf": self.apf,
             "observe": self.observe,
         }
 
@@ -329,6 +344,8 @@ class RunConfig:
             range_scale=self.hpso.range_scale,
             bound_factor=self.hpso.bound_factor,
             pso_params=self.pso.params(),
+            apf_survival=self.apf.survival,
+            apf_spread=self.apf.spread,
         )
 
     def tracker(self, seq, *, frame: int = 0, pose=None, dims=None, hierarchy=None):
@@ -497,6 +514,7 @@ def _build(
             pso=PSOSettings(**p),
             apso=APSOSettings(**a),
             hpso=HPSOSettings(**h),
+            apf=APFSettings(**merged["apf"]),
             body=merged["body"],
             source=source,
         )

@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import adaptive
+from .apf import apf_frame
 from .body import Body
 from .cameras import Cameras
 from .fitness import Observations, make_model
@@ -33,7 +34,8 @@ TRIAL_AXIS = "trials"
 def _trials(config: TrackerConfig, obs_axis):
     """``track_frame`` vmapped over trials (``obs_axis=None``: one frame's observations for all), or over
     chunks × trials (``obs_axis=0``: each chunk its own frame)."""
-    trials = jax.vmap(lambda pr, p, s: track_frame(pr, p, s, config), in_axes=(None, None, 0))
+    frame = apf_frame if config.method == "apf" else track_frame
+    trials = jax.vmap(lambda pr, p, s: frame(pr, p, s, config), in_axes=(None, None, 0))
     if obs_axis is None:
         return trials
     problem_axes = Problem(None, None, 0, None)

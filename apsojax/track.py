@@ -52,7 +52,8 @@ class TrackerConfig:
     """Static choices (changing one recompiles).
 
     **Arguments:**
-    - `method`: ``"apso"`` (adaptive, §6), ``"hpso"`` (Table 2 with A = 2, §5) or ``"pso"`` (flat 31-D baseline).
+    - `method`: ``"apso"`` (adaptive, §6), ``"hpso"`` (Table 2 with A = 2, §5), ``"pso"`` (flat 31-D baseline)
+      or ``"apf"`` (annealed particle filter baseline, `apsojax.apf`).
     - `n_particles`: swarm size (paper: 10). The flat baseline uses `flat_particles` instead.
     - `scoring`: which segments a step scores, ``"placed"`` or ``"whole"`` (the paper's); see `hierarchy`.
     - `predict`: swarm centre ``"none"`` (last estimate) or ``"velocity"`` (constant-velocity prediction).
@@ -62,9 +63,12 @@ class TrackerConfig:
     - `partial`: evaluate per particle only the segments a step moves (the rest of the scored body is a
       constant for the step, evaluated once at its start; same values up to float rounding). 2d sampler and
       hierarchies of more than one step only; otherwise every scored segment is evaluated.
+    - `apf_layers`, `apf_particles`: the APF's annealing layers and particles per layer (10 × 732: HPSO's
+      evaluations per frame); `apf_estimate`: its estimate, ``"mean"`` (weighted, Balan et al.) or ``"best"``;
+      `apf_noise`: its diffusion, ``"schedule"`` (σ₀ α^{m/2}) or ``"particles"`` (α × the particles' covariance).
     """
 
-    method: Literal["apso", "hpso", "pso"] = "apso"
+    method: Literal["apso", "hpso", "pso", "apf"] = "apso"
     n_particles: int = dataclasses.field(default=10, metadata={"ge": 2, "le": 100_000})
     # 120: HPSO's 7320 evaluations a frame
     flat_particles: int = dataclasses.field(default=120, metadata={"ge": 2, "le": 100_000})
@@ -73,10 +77,14 @@ class TrackerConfig:
     fitness: FitnessConfig = FitnessConfig()
     max_iterations: int = dataclasses.field(default=200, metadata={"ge": 1, "le": 100_000})
     partial: bool = True
+    apf_layers: int = dataclasses.field(default=10, metadata={"ge": 1, "le": 1000})
+    apf_particles: int = dataclasses.field(default=732, metadata={"ge": 2, "le": 1_000_000})
+    apf_estimate: Literal["mean", "best"] = "mean"
+    apf_noise: Literal["schedule", "particles"] = "particles"
 
     def __post_init__(self):
-        if self.method not in ("apso", "hpso", "pso"):
-            raise ValueError(f"unknown method {self.method!r}: choose apso, hpso or pso")
+        if self.method not in ("apso", "hpso", "pso", "apf"):
+            raise ValueError(f"unknown method {self.method!r}: choose apso, hpso, pso or apf")
         if self.scoring not in ("placed", "whole"):
             raise ValueError(f"scoring must be 'placed' or 'whole', got {self.scoring!r}")
         if self.predict not in ("none", "velocity"):
@@ -85,6 +93,15 @@ class TrackerConfig:
             raise ValueError("a swarm needs at least 2 particles")
         if self.max_iterations < 1:
             raise ValueError(f"max_iterations must be >= 1, got {self.max_iterations}")
+        if self.apf_layers < 1 or self.apf_particles < 2:
+            raise ValueError(
+                f"APF needs apf_layers >= 1 and apf_particles >= 2, got {self.apf_layers}, {self.apf_particles}"
+            )
+        if self.apf_estimate not in ("mean", "best") or self.apf_noise not in ("schedule", "particles"):
+            raise ValueError(
+                f"apf_estimate must be mean or best and apf_noise schedule or particles, got "
+                f"{self.apf_estimate!r}, {self.apf_noise!r}"
+            )
 
     @property
     def particles(self) -> int:
@@ -105,6 +122,8 @@ class TrackerParams(eqx.Module):
     range_scale: Float[Array, ""]  # multiplies every step's search half-range
     bound_factor: Float[Array, ""]  # search bounds: joint limits ∩ centre ± bound_factor × box (inf: limits)
     pso: pso.PSOParams
+    apf_survival: Float[Array, ""]  # APF: target particle survival rate α per layer (`apsojax.apf`)
+    apf_spread: Float[Array, ""]  # APF: layer-0 noise σ₀ as a fraction of each DOF's half-range
 
     @classmethod
     def create(
@@ -116,6 +135,8 @@ class TrackerParams(eqx.Module):
         range_scale: float = 1.0,
         bound_factor: float = 2.0,
         pso_params: pso.PSOParams | None = None,
+        apf_survival: float = 0.5,
+        apf_spread: float = 0.1,
     ) -> "TrackerParams":
         """Without ``thresholds`` (HPSO, PSO) τ0 = τ1 = −inf: a step never repeats."""
         if thresholds is None:
@@ -132,6 +153,8 @@ class TrackerParams(eqx.Module):
             range_scale=jnp.float32(range_scale),
             bound_factor=jnp.float32(bound_factor),
             pso=pso.PSOParams() if pso_params is None else pso_params,
+            apf_survival=jnp.float32(apf_survival),
+            apf_spread=jnp.float32(apf_spread),
         )
 
 

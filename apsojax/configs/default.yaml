@@ -9,13 +9,17 @@
 # Relative paths are relative to the folder of the file they are written in. A key given twice is an error.
 
 tracker:                      # static choices: changing one recompiles the frame program
-  method: apso                # apso (adaptive, §6) | hpso (12-step hierarchy at A = 2, §5) | pso (flat 31-D search)
+  method: apso                # apso (adaptive, §6) | hpso (12-step hierarchy at A = 2, §5) | pso (flat 31-D search) | apf (annealed particle filter baseline)
   n_particles: 10             # swarm size of every hierarchical step (paper §7: 10)
   flat_particles: 120         # swarm size of the flat pso baseline (ours: 120 gives HPSO's evaluations per frame)
   scoring: placed             # segments a step scores: placed (those placed so far; ours) | whole (every segment, the paper's)
   predict: none               # swarm centre: none (last frame's estimate, the paper's) | velocity (constant-velocity prediction)
   max_iterations: 200         # static cap on PSO moves per search (ours; the schedule itself stops at 60 for A = 2)
   partial: true               # evaluate per particle only the segments a step moves (same values, ~2.5x faster; 2d sampler)
+  apf_layers: 10              # apf: annealing layers per frame (ours: 10 x 732 particles = HPSO's 7320 evaluations per frame)
+  apf_particles: 732          # apf: whole-body particles per layer
+  apf_noise: particles        # apf: diffusion after layer 0: particles (survival x the layer's weighted particle covariance, D&R's adaptive diffusion) | schedule (std spread x half-range x survival^(layer/2), fixed)
+  apf_estimate: mean          # apf: the frame's estimate: mean (weighted mean of the last layer, Balan et al. 2005) | best (its fittest particle)
 
 fitness:                      # the edge + silhouette fitness (§4.3); static sizes (changing one recompiles)
   silhouette: symmetric       # symmetric (ours: also penalises image silhouette the model leaves uncovered) | paper (§4.3, one-directional)
@@ -43,6 +47,10 @@ hpso:                         # HPSO (§5) and the flat pso baseline
   range_scale: 1.0            # multiplies every step's search half-range (ours; 1 = the ranges in apsojax.hierarchy)
   bound_factor: 2.0           # search bounds = joint limits ∩ centre ± bound_factor × the initial box (ours; .inf:
                               # the joint limits alone, the paper's; 2 stops 1 in 20 HPSO runs flipping an arm)
+
+apf:                          # the annealed particle filter baseline (Deutscher & Reid 2000; Balan et al. 2005); arrays
+  survival: 0.5               # target particle survival rate alpha per layer (sets each layer's beta); the noise variance shrinks by it per layer
+  spread: 0.1                 # layer-0 noise std as a fraction of each DOF's search half-range (ours, measured on the example walk; times hpso.range_scale)
 
 observe:                      # image cues (host side, OpenCV): see apsojax.observe.ObserveConfig; grey levels 0..255, sizes in px
   correct_exposure: true      # fit and undo a global frame ≈ gain * plate + offset change before differencing
