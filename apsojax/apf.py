@@ -72,7 +72,7 @@ def annealing_weights(fitness: Float[Array, " N"], survival) -> tuple[Float[Arra
     ok = jnp.isfinite(fitness)
     f_min = jnp.min(jnp.where(ok, fitness, jnp.inf))
     gap = jnp.where(ok, fitness - f_min, 0.0)
-    scale = jnp.sum(gap) / jnp.maximum(jnp.sum(ok), 1)
+    scale = jnp.sum(gap) / jnp.maximum(jnp.sum(ok, dtype=jnp.float32), 1.0)
     scale = jnp.where(scale > 0, scale, 1.0)
     d = jnp.where(ok, gap / scale, jnp.inf)  # the fittest particle: d = 0, weight 1
 
@@ -119,7 +119,7 @@ def apf_frame(
         return swarm_fitness(problem.model, problem.cameras, problem.observations, X, None, fcfg)
 
     def noise(key, m):
-        return (sigma0 * alpha ** (0.5 * m)) * jax.random.normal(key, (n, N_DOF), jnp.float32)
+        return (sigma0 * alpha ** (0.5 * jnp.asarray(m, jnp.float32))) * jax.random.normal(key, (n, N_DOF), jnp.float32)
 
     def particle_noise(key, X, w):
         # D&R's adaptive diffusion: Gaussian noise with α times the weighted covariance of the layer's particles

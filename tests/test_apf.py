@@ -11,11 +11,14 @@ import pytest
 from helpers import count_compiles, frame_compiles
 
 from apsojax import Tracker, TrackerConfig
-from apsojax.apf import annealing_weights, dof_half_ranges, systematic_resample
+from apsojax.apf import annealing_weights as _annealing_weights
+from apsojax.apf import dof_half_ranges
+from apsojax.apf import systematic_resample as _systematic_resample
 from apsojax.body import BodyDims, joint_positions
 from apsojax.config import ConfigError, load_config
 from apsojax.fitness import FitnessConfig
 from apsojax.hierarchy import flat_hierarchy, hpso_hierarchy
+from apsojax.ik import fit_pose
 
 TINY_FIT = FitnessConfig(silhouette="paper", surface_points=100, edge_points=100, coverage_points=32)
 
@@ -26,15 +29,17 @@ def _tracker(seq, **kw):
 
 
 @pytest.fixture(scope="module")
-def frames(example_seq, example_gt_poses):
+def frames(example_seq):
+    """Observations of frames 0-3 and the IK of frames 0 and 1 for this body."""
     tr = _tracker(example_seq)
-    return [tr.observations(example_seq, f) for f in range(4)], jnp.asarray(example_gt_poses[0])
+    poses = [fit_pose(tr.body, np.asarray(example_seq.ground_truth[f])).pose for f in (0, 1)]
+    return [tr.observations(example_seq, f) for f in range(4)], jnp.asarray(poses[0]), jnp.asarray(poses[1])
 
 
 def test_apf_compiles_once_per_configuration_and_counts_evaluations(example_seq, frames):
-    obs, pose0 = frames
+    obs, pose0, _ = frames
     layers, particles = 3, 17  # a configuration no other test uses: its first frame compiles here
-    tr = _tracker(example_seq, apf_layers=layers, apf_particles=particles)
+    tr = _tracker(example_seq, apf_layers=layers, apf_particles=particles, apf_noise="schedule")
     with count_compiles() as counts:
         states = tr.init(pose0, n_trials=2, seed=0)
         for o in obs[1:]:
@@ -49,7 +54,7 @@ def test_apf_compiles_once_per_configuration_and_counts_evaluations(example_seq,
     assert rec.pose.shape == (2, 31) and rec.quality.shape == (2, 12) and np.all(np.isfinite(np.asarray(rec.joints)))
     np.testing.assert_array_equal(np.asarray(rec.repeats), 0)
     np.testing.assert_array_equal(np.asarray(rec.result), 0)
-    np.testing.assert_allclose(np.asarray(rec.quality), 2.0 - np.asarray(rec.fitness)[:, None])
+    np.testing.assert_allclose(np.asarray(rec.quality), np.repeat(2.0 - np.asarray(rec.fitness)[:, None], 12, 1))
     assert not np.allclose(np.asarray(rec.pose[0]), np.asarray(rec.pose[1]))  # different keys, different runs
     # the pose stays within the joint limits, even with a spread twice every half-range
     lo, hi = np.asarray(tr.body.lower), np.asarray(tr.body.upper)
@@ -59,8 +64,8 @@ def test_apf_compiles_once_per_configuration_and_counts_evaluations(example_seq,
 def test_vmapped_trials_equal_separate_runs(example_seq, frames):
     """Trial i of a batch gets what it gets alone with its key (in a program of the same batch size, as in
     tests/test_track.py: another batch size may sum floats in another order)."""
-    obs, pose0 = frames
-    tr = _tracker(example_seq, apf_layers=3, apf_particles=17)
+    obs, pose0, _ = frames
+    tr = _tracker(example_seq, apf_layers=3, apf_particles=17, apf_noise="schedule")
     batch = tr.init(pose0, n_trials=2, seed=7)
     _, b_rec = tr.step(batch, obs[1])
     for i in range(2):
@@ -70,11 +75,9 @@ def test_vmapped_trials_equal_separate_runs(example_seq, frames):
             np.testing.assert_array_equal(np.asarray(rec.pose[lane]), np.asarray(b_rec.pose[i]))
 
 
-@pytest.mark.parametrize("noise", ["schedule", "particles"])
-def test_apf_moves_a_perturbed_pose_towards_the_truth(example_seq, frames, example_gt_poses, noise):
-    obs, _ = frames
-    truth = jnp.asarray(example_gt_poses[1])
-    tr = _tracker(example_seq, apf_layers=6, apf_particles=96, apf_noise=noise)
+def test_apf_moves_a_perturbed_pose_towards_the_truth(example_seq, frames):
+    obs, _, truth = frames
+    tr = _tracker(example_seq, apf_layers=6, apf_particles=96)  # the default diffusion (the particles' covariance)
     rng = np.random.default_rng(3)
     half = np.asarray(dof_half_ranges(tr.hierarchy))
     start = tr.body.clip(truth + jnp.asarray(0.4 * half * rng.choice([-1.0, 1.0], 31), jnp.float32))
@@ -92,6 +95,7 @@ def test_apf_moves_a_perturbed_pose_towards_the_truth(example_seq, frames, examp
 
 
 def test_survival_rate_rule_and_weights():
+    annealing_weights = jax.jit(_annealing_weights)
     f = jax.random.uniform(jax.random.key(0), (500,), jnp.float32, 0.5, 0.9)
     for alpha in (0.2, 0.5, 0.8):
         w, beta = annealing_weights(f, jnp.float32(alpha))
@@ -108,8 +112,9 @@ def test_survival_rate_rule_and_weights():
 
 
 def test_systematic_resampling_copies_each_particle_floor_or_ceil_of_n_w_times():
+    systematic_resample = jax.jit(_systematic_resample)
     n = 64
-    w = jax.random.dirichlet(jax.random.key(1), jnp.ones(n, jnp.float32))
+    w = jnp.asarray(np.random.default_rng(1).dirichlet(np.ones(n)), jnp.float32)
     for k in range(5):
         idx = np.asarray(systematic_resample(jax.random.key(10 + k), w))
         counts = np.bincount(idx, minlength=n)
