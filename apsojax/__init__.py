@@ -2,11 +2,13 @@
 
 Implements Ivekovic, John & Trucco (2010), "Markerless multi-view articulated pose estimation using adaptive
 hierarchical PSO": a 31-DOF truncated-cone body (§4.1), the Balan et al. edge + silhouette fitness (§4.3),
-inertia-weight PSO (§3), the 12-step hierarchy HPSO (§5) and the adaptive APSO (§6).
+inertia-weight PSO (§3), the 12-step hierarchy HPSO (§5) and the adaptive APSO (§6); an annealed particle filter
+baseline (`apf`).
 """
 
 from . import (
     adaptive,
+    apf,
     body,
     cameras,
     capture,
@@ -24,6 +26,7 @@ from . import (
     track,
 )
 from .adaptive import Thresholds, default_thresholds, derive_thresholds
+from .apf import apf_frame
 from .body import DOF_NAMES, JOINT_NAMES, SEGMENT_NAMES, Body, BodyDims, joint_positions, pose_from_dict, pose_to_dict
 from .cameras import CalibrationError, Cameras, load_calibration, project
 from .driver import Tracker

@@ -1,4 +1,4 @@
-"""The ``apsojax`` command line: track sequences with APSO / HPSO / PSO, derive thresholds, compare methods.
+"""The ``apsojax`` command line: track sequences with APSO / HPSO / PSO / APF, derive thresholds, compare methods.
 
 ```
 apsojax demo       [--frames N] [--trials K] [--seed S] [--method M] [--config FILE] [--out DIR]
@@ -6,7 +6,7 @@ apsojax demo       [--frames N] [--trials K] [--seed S] [--method M] [--config F
 apsojax track      SEQ --out DIR [--method M] [--trials K] [--seed S] [--config FILE]
                    [--frames START:STOP] [--init-from-gt FRAME | --init-pose FILE] [--overwrite | --resume]
 apsojax thresholds SEQ --out FILE [--config FILE] [--frames START:STOP]     §6.2 from the ground truth
-apsojax compare    SEQ... [--trials 5] [--methods hpso apso pso] [--config FILE] [--out DIR] [--bootstrap 2000]
+apsojax compare    SEQ... [--trials 5] [--methods hpso apso pso apf] [--config FILE] [--out DIR] [--bootstrap 2000]
                    [--seed S] [--frames START:STOP] [--init-pose FILE]       Tables 3 and 4, bootstrap CIs
 apsojax render     BVH --out SEQ [--fps 30] [--start 1] [--stop N] [--max-frames N] [--seed 0]
 apsojax overlay    RUN --sequence SEQ --out DIR [--trial 0] [--no-mp4]   the estimated model over the images
