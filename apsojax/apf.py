@@ -126,12 +126,17 @@ def apf_frame(
         return (sigma0 * alpha ** (0.5 * jnp.asarray(m, jnp.float32))) * jax.random.normal(key, (n, N_DOF), jnp.float32)
 
     def particle_noise(key, X, w):
-        # D&R's adaptive diffusion: Gaussian noise with α times the weighted covariance of the layer's particles
-        mean = jnp.sum(w[:, None] * X, axis=0)
-        dX = X - mean
-        cov = (w[:, None] * dX).T @ dX + jnp.diag(1e-6 * sigma0**2 + 1e-12)
-        chol = jnp.linalg.cholesky(alpha * cov)
-        return jax.random.normal(key, (n, N_DOF), jnp.float32) @ chol.T
+        # D&R's adaptive diffusion: Gaussian noise with α times the weighted covariance of the layer's particles.
+        # Factored as the correlation matrix scaled by each DOF's std (mm and radians differ by 10⁴: a raw
+        # float32 Cholesky would lose the small DOFs), with a little jitter for sets of fewer than 31 distinct
+        # particles; a factor that is not finite falls back to the per-DOF stds.
+        dX = X - jnp.sum(w[:, None] * X, axis=0)
+        std = jnp.sqrt(jnp.sum(w[:, None] * dX * dX, axis=0) + (1e-3 * sigma0) ** 2 + 1e-12)
+        z = dX / std
+        corr = (w[:, None] * z).T @ z + 1e-4 * jnp.eye(N_DOF, dtype=jnp.float32)
+        factor = std[:, None] * jnp.linalg.cholesky(corr)
+        factor = jnp.where(jnp.all(jnp.isfinite(factor)), factor, jnp.diag(std))
+        return jnp.sqrt(alpha) * jax.random.normal(key, (n, N_DOF), jnp.float32) @ factor.T
 
     X = body.clip(state.pose + noise(jax.random.fold_in(k_frame, 0), 0)).at[0].set(state.pose)
     f = fitness(X)
