@@ -35,9 +35,11 @@ Per frame, ``M = apf_layers`` annealing layers of ``N = apf_particles`` whole-bo
 #   the particle covariance, and spread 0.1 / 0.05 gave 28.3 / 55.6 mm with the fixed schedule (HPSO: 18.9 mm):
 #   732 particles cannot cover a wide 31-D prior, and the covariance lets each DOF shrink at its own pace.
 # * Layers × particles at HPSO's 7320 evaluations, measured on the whole example walk (29 frames, 2 trials,
-#   `apsojax track EXAMPLE --method apf --trials 2`): 10 × 732 22.9 ± 1.8 mm (worst frame 34 mm), 5 × 1464
-#   75.4 mm (lost, worst 138 mm), 20 × 366 39.4 mm (worst 58 mm); HPSO 19.8 ± 1.0 mm (worst 26 mm). Each APF
-#   evaluation scores the whole body (no partial evaluation), so a frame costs more time than HPSO's.
+#   `apsojax track EXAMPLE --method apf --trials 2`): the default 10 × 732 23.7 ± 0.6 mm (worst frame 34 mm);
+#   5 × 1464 75.4 mm (lost, worst 138 mm) and 20 × 366 39.4 mm (worst 58 mm) (both with the raw covariance
+#   Cholesky of an earlier commit, same algorithm); at 10 × 732 the fixed schedule 68.7 ± 10.1 mm and the
+#   "best" estimate 69.3 mm; HPSO 19.8 ± 1.0 mm (worst 26 mm). Each APF evaluation scores the whole body (no
+#   partial evaluation), so a frame costs more time than HPSO's.
 # * No motion model (bodytrack and Balan's APF use none either): the previous estimate is the prior's mean.
 # * Records: APF has no steps, so the per-step fields are fill values: ``quality`` is the whole-body quality
 #   ``2 − fitness`` in every step, ``start_level`` and ``next_level`` the state's levels (unchanged),
