@@ -73,6 +73,10 @@ class ObserveConfig:
       below `max(shadow_residual_min, shadow_residual_sigmas * noise)` grey levels for the pixel to be a shadow.
     - `shadow_min_plate`: plate grey level (after gain) below which no shadow test is made (a ratio is
       meaningless on black).
+    - `shadow_min_texture`: the plate's standard deviation in the window must be at least this many noise
+      levels for the window to vouch for a shadow (0: no such test). On a flat plate (a white wall, a plain
+      floor) a darker flat object — skin, a T-shirt — is `factor * plate` too, and grey levels cannot tell it
+      from a shadow; with this test it is foreground there (a cast shadow on a flat surface then is too).
     - `open_size`: side of the square opening kernel that removes speckle and thin shadow rims (<= 1: none).
     - `close_size`: side of the square closing kernel that mends cracks (<= 1: none). Off by default: closing
       also bridges the narrow real gaps between limbs (on the example IoU drops from 0.99 to 0.985), and the
@@ -86,8 +90,18 @@ class ObserveConfig:
     - `edge_threshold`: Sobel (3x3) gradient magnitudes below this are dropped (a step of h grey levels gives
       up to 4h; sensor noise of sigma 1.5 gives ~7).
     - `edge_dilation`: edges are kept only within this distance of the silhouette.
+    - `edge_band`: when > 0, edges are kept only within this distance of the silhouette's *boundary* (inside
+      or out), not inside it: texture, clothing folds and background seen through holes inside the silhouette
+      are not outlines (0: the whole dilated silhouette, Balan et al.'s).
+    - `edge_percentile`: the edge map is divided by this percentile of its nonzero values (and clipped to 1),
+      not by its maximum (100): on real images a few very strong edges (skin against black clothing) would
+      otherwise make every other outline faint.
     - `edge_blur`: Gaussian sigma that smooths the edge map (so the edge term has a basin, not a needle).
     - `silhouette_blur`: Gaussian sigma of the silhouette map (0: the binary mask itself).
+    - `silhouette_fill`: side of an elliptic closing applied to the mask for the silhouette *map* only (<= 1:
+      none), so that holes and cracks (dark clothing over a dark object, parts of the person left in a plate
+      made without an empty scene) do not penalise model points that fall in them; the coverage samples are
+      still taken from the mask itself, so a filled hole is never a pixel the model is asked to cover.
 
     **Check** (`silhouettes`): a view whose silhouette is empty, or covers more than `max_foreground_fraction`
     of its image, is refused (`apsojax.sequence.SilhouetteError`, naming the file, camera and frame).
@@ -109,14 +123,18 @@ class ObserveConfig:
     shadow_residual_sigmas: float = field(default=3.0, metadata={"ge": 0})
     shadow_residual_min: float = field(default=3.0, metadata={"ge": 0})
     shadow_min_plate: float = field(default=8.0, metadata={"ge": 0})
+    shadow_min_texture: float = field(default=0.0, metadata={"ge": 0})
     open_size: int = field(default=3, metadata={"ge": 0, "le": 101})
     close_size: int = field(default=1, metadata={"ge": 0, "le": 101})
     max_hole_area: int = field(default=40, metadata={"ge": 0})
     min_component_area: int = field(default=100, metadata={"ge": 0})
     edge_threshold: float = field(default=40.0, metadata={"ge": 0})
     edge_dilation: int = field(default=5, metadata={"ge": 0, "le": 100})
+    edge_band: int = field(default=0, metadata={"ge": 0, "le": 100})
+    edge_percentile: float = field(default=100.0, metadata={"gt": 0, "le": 100})
     edge_blur: float = field(default=1.5, metadata={"ge": 0, "le": 100})
     silhouette_blur: float = field(default=1.0, metadata={"ge": 0, "le": 100})
+    silhouette_fill: int = field(default=0, metadata={"ge": 0, "le": 101})
     max_foreground_fraction: float = field(default=0.5, metadata={"gt": 0, "le": 1})
 
 
@@ -295,8 +313,13 @@ def _shadow(frame0: np.ndarray, plate0: np.ndarray, sigma: float, config: Observ
     ratio = frame0 / np.maximum(plate0, eps)
     tolerance = max(float(config.shadow_residual_min), float(config.shadow_residual_sigmas) * sigma)
     lo, hi = np.float32(config.shadow_lo), np.float32(config.shadow_hi)
+    textured = True
+    if config.shadow_min_texture > 0:
+        s_p = cv2.boxFilter(plate0, -1, (size, size), borderType=border)
+        textured = (s_pp - s_p * s_p) >= np.float32((config.shadow_min_texture * sigma) ** 2)
     return (
-        (plate0 >= config.shadow_min_plate)
+        textured
+        & (plate0 >= config.shadow_min_plate)
         & (ratio >= lo)
         & (ratio <= hi)
         & (factor >= lo)
@@ -518,11 +541,15 @@ def _edges_into(out, image, binary, tight, config: ObserveConfig) -> None:
     if tight is None:
         return
     d = max(int(config.edge_dilation), 0)
+    band = max(int(config.edge_band), 0)
     blur = max(float(config.edge_blur), 0.0)
     # Everything happens within the dilated mask and the blur's reach: work on that crop only (speed).
-    box = _grow(tight, d + int(np.ceil(4.0 * blur)) + 2, image.shape)
+    box = _grow(tight, max(d, band) + int(np.ceil(4.0 * blur)) + 2, image.shape)
     near = binary[box]
-    if d > 0:
+    if band > 0:  # the band around the boundary: dilated minus eroded (the crop border counts as background)
+        inner = cv2.erode(near, _ellipse(2 * band + 1), borderType=cv2.BORDER_CONSTANT, borderValue=0)
+        near = cv2.subtract(cv2.dilate(near, _ellipse(2 * max(d, band) + 1)), inner)
+    elif d > 0:
         near = cv2.dilate(near, _ellipse(2 * d + 1))
     # Sobel on the crop with BORDER_REPLICATE; the crop boundary is >= 2 px outside the dilated mask, so the
     # values that survive the masking do not depend on where the crop was cut.
@@ -533,7 +560,11 @@ def _edges_into(out, image, binary, tight, config: ObserveConfig) -> None:
     magnitude[(magnitude < config.edge_threshold) | (near == 0)] = 0.0
     if blur > 0:
         magnitude = cv2.GaussianBlur(magnitude, (0, 0), blur, borderType=cv2.BORDER_CONSTANT)
-    peak = float(magnitude.max())
+    if config.edge_percentile < 100:
+        nz = magnitude[magnitude > 0]
+        peak = float(np.percentile(nz, config.edge_percentile)) if nz.size else 0.0
+    else:
+        peak = float(magnitude.max())
     if peak <= 0.0:
         return
     out[box] = np.clip(magnitude * np.float32(255.0 / peak) + 0.5, 0, 255).astype(np.uint8)
@@ -565,6 +596,14 @@ def _silhouette_into(out, binary, tight, config: ObserveConfig) -> None:
     sigma = float(config.silhouette_blur)
     if tight is None:
         return
+    fill = int(config.silhouette_fill)
+    if fill > 1:  # the closing reaches fill // 2 px beyond the mask: work on the crop grown by that
+        box = _grow(tight, fill // 2 + 1, binary.shape)
+        closed = np.zeros_like(binary)
+        closed[box] = cv2.morphologyEx(binary[box], cv2.MORPH_CLOSE, _ellipse(fill | 1))
+        binary, tight = closed, _box_of(closed, box)
+        if tight is None:
+            return
     if sigma <= 0:
         out[tight] = binary[tight]
         return

@@ -267,16 +267,38 @@ def tile_views(views: Sequence[np.ndarray], labels: Sequence[str] | None = None)
     rows = math.ceil(n / cols)
     h, w = views[0].shape[:2]
     out = np.zeros((rows * h, cols * w, 3), dtype=np.uint8)
-    scale = max(0.35, h / 600)
     for i, v in enumerate(views):
         r, c = divmod(i, cols)
         tile = v.copy()
         if labels is not None:
-            org = (4, int(4 + 22 * scale))
-            cv2.putText(tile, labels[i], org, cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 3, cv2.LINE_AA)
-            cv2.putText(tile, labels[i], org, cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), 1, cv2.LINE_AA)
+            _label(tile, labels[i])
         out[r * h : (r + 1) * h, c * w : (c + 1) * w] = tile
     return out
+
+
+def _label(tile: np.ndarray, text: str) -> None:
+    """White text with a black outline at the top-left of `tile`, scaled to the tile's smaller side and shrunk to
+    fit its width.
+
+    NOTE: the outline is the text's own mask dilated, not a second, thicker `putText`: OpenCV's Hershey glyph
+    advance grows with the stroke thickness, so a thick black copy drifts right along the string and the label
+    reads doubled (as it did on the portrait views of real captures, where the scale is large).
+    """
+    h, w = tile.shape[:2]
+    font, scale, th = cv2.FONT_HERSHEY_SIMPLEX, max(0.35, min(h, w) / 600), 1
+    (tw, _), _ = cv2.getTextSize(text, font, scale, th)
+    if tw > w - 8:
+        scale *= (w - 8) / tw
+    th = max(1, round(scale))
+    (tw, tht), base = cv2.getTextSize(text, font, scale, th)
+    org = (4, min(h - 1, 4 + tht + 2))
+    mask = np.zeros((h, w), np.uint8)
+    cv2.putText(mask, text, org, font, scale, 255, th, cv2.LINE_AA)
+    outline = cv2.dilate(mask, np.ones((3, 3), np.uint8), iterations=max(1, th))
+    a = (outline.astype(np.float32) / 255.0)[..., None]
+    tile[:] = (tile * (1.0 - a)).astype(np.uint8)  # black outline
+    m = (mask.astype(np.float32) / 255.0)[..., None]
+    tile[:] = (tile * (1.0 - m) + 255.0 * m).astype(np.uint8)
 
 
 def overlay_frames(

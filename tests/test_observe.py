@@ -397,3 +397,52 @@ def test_median_is_numpys():
         assert _median(a) == np.median(a)
         b = rng.normal(size=n)
         assert _median(b) == np.median(b)
+
+
+def test_shadow_min_texture_keeps_a_flat_dark_object_on_a_flat_plate():
+    # a flat plate (a white wall) and a flat darker square on it: grey levels alone cannot tell it from a shadow
+    plate = np.full((80, 80), 200, np.uint8)
+    frame = plate.copy()
+    frame[20:60, 20:60] = 120  # factor 0.6, inside the shadow range
+    rng = np.random.default_rng(0)
+    noisy = lambda a: np.clip(a + rng.normal(0, 1.0, a.shape), 0, 255).astype(np.uint8)  # noqa: E731
+    frame, plate = noisy(frame), noisy(plate)
+    assert np.count_nonzero(silhouette_from_background(frame, plate)) < 100  # taken for a shadow
+    mask = silhouette_from_background(frame, plate, ObserveConfig(shadow_min_texture=2.0))
+    assert (mask[22:58, 22:58] == 255).all() and np.count_nonzero(mask) < 45 * 45
+
+
+def test_edge_band_drops_edges_inside_the_silhouette():
+    image = np.full((100, 100), 60, np.uint8)
+    image[20:80, 20:80] = 200  # the person
+    image[45:55, 30:70] = 90  # a dark stripe on the person's clothes: an edge inside the silhouette
+    mask = np.zeros_like(image)
+    mask[20:80, 20:80] = 255
+    full = edge_map(image, mask, ObserveConfig())
+    band = edge_map(image, mask, ObserveConfig(edge_band=4))
+    assert full[45, 50] > 50 and band[45, 50] == 0  # the stripe's edge is gone
+    assert band[20, 50] > 50 and abs(int(band[20, 50]) - int(full[20, 50])) < 128  # the outline stays
+
+
+def test_edge_percentile_normalisation_lifts_faint_outlines():
+    image = np.full((100, 100), 60, np.uint8)
+    image[20:80, 20:50] = 110  # a faint outline ...
+    image[20:80, 50:80] = 255  # ... and a strong one
+    mask = np.zeros_like(image)
+    mask[20:80, 20:80] = 255
+    by_max = edge_map(image, mask, ObserveConfig())
+    by_pct = edge_map(image, mask, ObserveConfig(edge_percentile=50.0))
+    assert by_pct.max() == 255 and by_pct[50, 20] > by_max[50, 20]
+
+
+def test_silhouette_fill_closes_holes_in_the_map_not_in_the_samples():
+    mask = np.zeros((100, 100), np.uint8)
+    mask[10:90, 30:70] = 255
+    mask[40:60, 45:55] = 0  # a hole (dark clothes over a dark object)
+    plain = silhouette_map(mask, ObserveConfig())
+    filled = silhouette_map(mask, ObserveConfig(silhouette_fill=15))
+    assert plain[50, 50] < 10 and filled[50, 50] > 245
+    assert filled[50, 10] == 0 and filled[5, 50] < 10  # the closing does not grow the outside
+    obs = observe_images(mask[None], masks=mask[None], config=ObserveConfig(silhouette_fill=15), coverage_points=64)
+    pts = obs.coverage_points[0][obs.coverage_valid[0]].astype(int)
+    assert not ((pts[:, 0] >= 45) & (pts[:, 0] < 55) & (pts[:, 1] >= 40) & (pts[:, 1] < 60)).any()

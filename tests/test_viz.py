@@ -142,3 +142,17 @@ def test_overlay_run_reads_a_run_directory(scene, tmp_path):
         viz.overlay_run(run, seq, tmp_path / "out3", trial=2)
     with pytest.raises(FileNotFoundError, match="summary.json"):
         viz.overlay_run(tmp_path, seq, tmp_path / "out4")
+
+
+@pytest.mark.parametrize("size", [(544, 960), (640, 480)])
+def test_tile_label_is_drawn_once_and_fits(size):
+    # a portrait view of a real capture (large text scale) and a small landscape one
+    w, h = size
+    grey = np.full((h, w, 3), 128, np.uint8)
+    tile = viz.tile_views([grey], ["cam01  frame 12  123 mm  and a long tail that must fit"])
+    white = np.argwhere((tile > 180).all(-1))
+    dark = np.argwhere((tile < 100).all(-1))
+    assert len(white) and len(dark)
+    # the outline hugs the white text: no second, offset copy of the string beyond it
+    assert dark[:, 1].max() <= white[:, 1].max() + 4 and dark[:, 1].min() >= white[:, 1].min() - 4
+    assert white[:, 1].max() < w - 1 and white[:, 0].max() < h // 4

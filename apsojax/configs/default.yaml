@@ -59,14 +59,18 @@ observe:                      # image cues (host side, OpenCV): see apsojax.obse
   shadow_residual_sigmas: 3.0 # the window's RMS residual must stay below max(shadow_residual_min, this * noise)
   shadow_residual_min: 3.0
   shadow_min_plate: 8.0       # no shadow test on plate pixels darker than this
+  shadow_min_texture: 0.0     # the plate's std in the window must be >= this many noise levels to vouch for a shadow (0: off)
   open_size: 3                # square opening kernel against speckle and shadow rims (<= 1: none)
   close_size: 1               # square closing kernel (<= 1: none)
   max_hole_area: 40           # background holes smaller than this are filled
   min_component_area: 100     # foreground components smaller than this are dropped
   edge_threshold: 40.0        # Sobel gradient magnitudes below this are dropped
   edge_dilation: 5            # edges are kept only within this distance of the silhouette
+  edge_band: 0                # > 0: edges kept only within this distance of the silhouette's boundary, not inside it
+  edge_percentile: 100.0      # the edge map is divided by this percentile of its nonzero values (100: its maximum)
   edge_blur: 1.5              # Gaussian sigma smoothing the edge map
   silhouette_blur: 1.0        # Gaussian sigma of the silhouette map (0: the binary mask)
+  silhouette_fill: 0          # closing (px) of the mask for the silhouette map only, against holes (<= 1: none)
   max_foreground_fraction: 0.5 # a view whose silhouette is empty, or covers more than this fraction of its image, is refused
 
 body: null                    # a BodyDims YAML (lengths:, radii:) or null: estimated from the ground truth of the
