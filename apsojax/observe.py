@@ -84,6 +84,10 @@ class ObserveConfig:
     - `max_hole_area`: background holes inside the mask smaller than this are filled; larger ones (between an
       arm and the torso, between the legs) are real and kept.
     - `min_component_area`: connected foreground components smaller than this are dropped.
+    - `max_component_gap`: when > 0, components further than this from the largest one (the person) are
+      dropped too: a plate that is wrong somewhere (a light change, an object moved, a reflection on a dark
+      floor) makes blobs no pose can cover, and the coverage term would pull the nearest limb towards them.
+      0: every component is kept (a capture may show several people; a limb may be cut off by a hole).
 
     **Maps** (`edge_map`, `silhouette_map`):
 
@@ -128,6 +132,7 @@ class ObserveConfig:
     close_size: int = field(default=1, metadata={"ge": 0, "le": 101})
     max_hole_area: int = field(default=40, metadata={"ge": 0})
     min_component_area: int = field(default=100, metadata={"ge": 0})
+    max_component_gap: int = field(default=0, metadata={"ge": 0, "le": 200})
     edge_threshold: float = field(default=40.0, metadata={"ge": 0})
     edge_dilation: int = field(default=5, metadata={"ge": 0, "le": 100})
     edge_band: int = field(default=0, metadata={"ge": 0, "le": 100})
@@ -448,8 +453,28 @@ def _subtract(
     # touching the crop border but not the image border is impossible, since the crop has a background margin
     # on every side where it is not the image border itself.
     mask = _fill_small_holes(mask, int(config.max_hole_area))
-    out[box] = _keep_large_components(mask, int(config.min_component_area))
+    mask = _keep_large_components(mask, int(config.min_component_area))
+    if config.max_component_gap > 0:
+        mask = _keep_near_largest(mask, int(config.max_component_gap))
+    out[box] = mask
     return out, _box_of(out, box)
+
+
+def _keep_near_largest(mask: np.ndarray, gap: int) -> np.ndarray:
+    """The 8-connected components of a 0 / 255 mask linked to its largest one by a chain of components each
+    within `gap` px of the next (a person cut into pieces by holes stays whole; a blob further off goes)."""
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    if n <= 2:
+        return mask
+    keep = np.zeros(n, np.uint8)
+    keep[1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))] = 255
+    kernel = _ellipse(2 * gap + 1)
+    while True:
+        near = cv2.dilate(keep[labels], kernel)
+        touched = np.unique(labels[(near > 0) & (labels > 0)])
+        if (keep[touched] == 255).all():
+            return keep[labels]
+        keep[touched] = 255
 
 
 def silhouettes(seq: Sequence, frame: int, config: ObserveConfig = ObserveConfig()) -> np.ndarray:

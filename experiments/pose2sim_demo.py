@@ -101,6 +101,28 @@ def report(name: str, err: np.ndarray, frames: np.ndarray) -> dict:
     }
 
 
+def write_clip(overlay: Path, clip: Path, scale: float = 1 / 3, strip_every: int = 20) -> None:
+    """A small MP4 of the overlay PNGs (``scale`` of their size) and a PNG strip of every ``strip_every``-th."""
+    import cv2
+
+    pngs = sorted(overlay.glob("frame_*.png"))
+    clip.parent.mkdir(parents=True, exist_ok=True)
+    writer, strip = None, []
+    for i, p in enumerate(pngs):
+        im = cv2.imread(str(p))
+        small = cv2.resize(im, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+        if writer is None:
+            size = (small.shape[1] // 2 * 2, small.shape[0] // 2 * 2)
+            writer = cv2.VideoWriter(str(clip), cv2.VideoWriter_fourcc(*"mp4v"), 30.0, size)
+        writer.write(np.ascontiguousarray(small[: size[1], : size[0]]))
+        if i % strip_every == 0:
+            strip.append(cv2.resize(im, None, fx=scale / 1.5, fy=scale / 1.5, interpolation=cv2.INTER_AREA))
+    if writer is not None:
+        writer.release()
+        cv2.imwrite(str(clip.with_suffix(".png")), np.hstack(strip))
+        print(f"clip: {clip} ({clip.stat().st_size / 1e6:.1f} MB), strip {clip.with_suffix('.png')}")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", type=Path, default=DEFAULT_DATA, help="the pose2sim_demo folder")
@@ -113,6 +135,8 @@ def main(argv=None) -> int:
     ap.add_argument("--label", default="", help="what this run changes (for the table)")
     ap.add_argument("--table", type=Path, help="markdown file to append a result row to")
     ap.add_argument("--eval-only", action="store_true", help="evaluate the run already in --out")
+    ap.add_argument("--overlay", type=Path, help="also run `apsojax overlay` into this folder, and write --clip")
+    ap.add_argument("--clip", type=Path, help="small overlay MP4 (1/3 size) and a PNG strip beside it (.png)")
     args = ap.parse_args(argv)
 
     if not (args.seq / "sequence.yaml").is_file():
@@ -156,6 +180,11 @@ def main(argv=None) -> int:
         "label": args.label,
         "reference": info,
     }
+    if args.overlay:
+        subprocess.run(["apsojax", "overlay", str(args.out), "--sequence", str(args.seq), "--out", str(args.overlay),
+                        "--overwrite"], check=True)  # fmt: skip
+        if args.clip:
+            write_clip(args.overlay, args.clip)
     (args.out / "pose2sim_demo.json").write_text(json.dumps({"meta": meta, **results}, indent=1))
     if args.table:
         new = not args.table.is_file()

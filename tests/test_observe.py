@@ -446,3 +446,17 @@ def test_silhouette_fill_closes_holes_in_the_map_not_in_the_samples():
     obs = observe_images(mask[None], masks=mask[None], config=ObserveConfig(silhouette_fill=15), coverage_points=64)
     pts = obs.coverage_points[0][obs.coverage_valid[0]].astype(int)
     assert not ((pts[:, 0] >= 45) & (pts[:, 0] < 55) & (pts[:, 1] >= 40) & (pts[:, 1] < 60)).any()
+
+
+def test_max_component_gap_drops_far_blobs_and_keeps_a_fragmented_person():
+    plate = np.full((120, 120), 50, np.uint8)
+    frame = plate.copy()
+    frame[10:50, 40:60] = 200  # the trunk
+    frame[56:100, 40:50] = 200  # a leg, cut off from the trunk by a 6 px hole
+    frame[100:115, 95:115] = 200  # a blob far off (a plate error)
+    config = ObserveConfig(shadow_hi=0.3, shadow_lo=0.3)
+    plain = silhouette_from_background(frame, plate, config)
+    assert plain[105, 105] == 255
+    cfg = ObserveConfig(shadow_hi=0.3, shadow_lo=0.3, max_component_gap=10)
+    mask = silhouette_from_background(frame, plate, cfg)
+    assert mask[105, 105] == 0 and mask[30, 50] == 255 and mask[80, 45] == 255

@@ -64,6 +64,7 @@ observe:                      # image cues (host side, OpenCV): see apsojax.obse
   close_size: 1               # square closing kernel (<= 1: none)
   max_hole_area: 40           # background holes smaller than this are filled
   min_component_area: 100     # foreground components smaller than this are dropped
+  max_component_gap: 0        # > 0: components further than this (px) from the largest one are dropped too
   edge_threshold: 40.0        # Sobel gradient magnitudes below this are dropped
   edge_dilation: 5            # edges are kept only within this distance of the silhouette
   edge_band: 0                # > 0: edges kept only within this distance of the silhouette's boundary, not inside it
