@@ -190,7 +190,7 @@ def main(argv=None) -> int:
         new = not args.table.is_file()
         with args.table.open("a") as fh:
             if new:
-                fh.write("| change | config | commit | trials | mean mm | worst mm | frames > 100 mm | "
+                fh.write("| change | config | commit | trial | mean mm | worst mm | frames > 100 mm | "
                          "mean vs TRC mm | machine |\n|---|---|---|---|---|---|---|---|---|\n")  # fmt: skip
             for t in range(est.shape[0]):
                 r, rt = results[f"trial{t}"], results[f"trial{t}_trc"]
