@@ -31,7 +31,7 @@ from .fitness import FitnessConfig, Observations, make_model, quality, swarm_fit
 from .hierarchy import TABLE2, Hierarchy, Step, flat_hierarchy, hpso_hierarchy
 from .ik import fit_pose, fit_sequence
 from .mocap import BVHError, joints15, load_bvh, load_clip
-from .observe import ObserveConfig, device_observations, observe  # noqa: F811 (aj.observe is the function)
+from .observe import LostViewWarning, ObserveConfig, device_observations, observe  # noqa: F811 (aj.observe is the function)
 from .pso import PSO, RESULTS, PSOMinimiser, PSOParams, minimise, minimise_box
 from .results import TrackResult, mean_joint_error
 from .sequence import Sequence, SequenceError, load_sequence, write_sequence

@@ -32,6 +32,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -73,6 +74,13 @@ def _progress(args) -> bool:
 def _fmt_s(seconds: float) -> str:
     m, s = divmod(float(seconds), 60.0)
     return f"{int(m)} min {s:.0f} s" if m >= 1 else f"{s:.1f} s"
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """A warning as one line on stderr, ``apsojax: warning: ...`` (through tqdm, so a progress bar stays whole)."""
+    from tqdm.auto import tqdm
+
+    tqdm.write(f"apsojax: warning: {_one_line(message)}", file=sys.stderr)
 
 
 def _version() -> str:
@@ -293,7 +301,7 @@ def _summarise(result, seq) -> dict[str, Any]:
     from .results import summarise
 
     gt = seq.ground_truth
-    return summarise(result, None if gt is None else np.asarray(gt)[result.frames])
+    return summarise(result, None if gt is None else np.asarray(gt)[result.frames], seq.camera_names)
 
 
 def _resume(args, seq, cfg, start: int, stop: int, out: Path):
@@ -366,7 +374,14 @@ def _run_to_dir(args, seq, cfg, tracker, pose0, init_desc, dims, start, stop, ou
         meta.update(start=start, stop=stop, trials=args.trials, seed=args.seed, initial_pose=init_desc)
         if resumed is None:
             writer = RunWriter(
-                out, n, ground_truth=seq.ground_truth, meta=meta, config=cfg, body=dims, initial_pose=pose0
+                out,
+                n,
+                ground_truth=seq.ground_truth,
+                meta=meta,
+                config=cfg,
+                body=dims,
+                initial_pose=pose0,
+                cameras=seq.camera_names,
             )
         else:
             writer = RunWriter.reopen(out, ground_truth=seq.ground_truth)
@@ -442,7 +457,7 @@ def cmd_demo(args) -> int:
     seq = load_sequence(EXAMPLE)
     if not 1 <= args.frames <= seq.n_frames - 1:
         raise CLIError(f"--frames must be 1..{seq.n_frames - 1} (frames tracked after frame 0), got {args.frames}", 2)
-    cfg = _config(args, **{"tracker.method": args.method})
+    cfg = _config(args, **{"tracker.method": args.method, "observe.missing_views": args.missing_views})
     start, stop = 0, args.frames + 1
     tracker, pose0, init, dims = _prepare(seq, cfg, start=start)
     print(
@@ -472,9 +487,9 @@ def cmd_track(args) -> int:
         raise CLIError(f"--trials must be >= 1, got {args.trials}", 2)
     _check_out(args, args.out, args.sequence, resume=bool(getattr(args, "resume", False)))
     seq = load_sequence(args.sequence)
-    cfg = _config(args, **{"tracker.method": args.method})
+    cfg = _config(args, **{"tracker.method": args.method, "observe.missing_views": args.missing_views})
     start, stop = _frame_range(args.frames, seq.n_frames)
-    seq.check_frames(start, stop)
+    seq.check_frames(start, stop, cfg.observe.missing_views)
     out = Path(args.out)
     resumed = None
     if getattr(args, "resume", False):
@@ -537,10 +552,10 @@ def cmd_compare(args) -> int:
         from .runguard import COMPARE_FILES
 
         _check_out(args, args.out, *args.sequences, writes=COMPARE_FILES, what="compare report")
-    base = _config(args)
+    base = _config(args, **{"observe.missing_views": args.missing_views})
     seqs = [load_sequence(p) for p in args.sequences]  # every folder checked before the first long run
     for seq in seqs:
-        seq.check_frames(*_frame_range(args.frames, seq.n_frames))
+        seq.check_frames(*_frame_range(args.frames, seq.n_frames), base.observe.missing_views)
     rows, cis = [], []
     t_all = time.perf_counter()
     for seq in seqs:
@@ -734,6 +749,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     from .config import METHODS as methods  # the choices of TrackerConfig.method
 
+    lost = _Parser(add_help=False)
+    lost.add_argument(
+        "--missing-views",
+        choices=("error", "skip"),
+        default=None,
+        help="a view whose image (or mask) is missing or unreadable at a frame: stop with an error, or skip it "
+        "for that frame (tracked on the other views, recorded in records/views.npy and summary.json) "
+        "(default: the config's observe.missing_views, error)",
+    )
+
     p = _Parser(
         prog="apsojax",
         description="Markerless multi-view human pose tracking with PSO / HPSO / APSO (Ivekovic, John & Trucco 2010).",
@@ -751,7 +776,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     d = sub.add_parser(
         "demo",
-        parents=[common, config],
+        parents=[common, config, lost],
         help="track the bundled example walk with APSO",
         description="Track the bundled example walk (30 frames, 4 views, ground truth) with APSO and "
         "print the error, overlap, evaluations and time per frame.",
@@ -770,7 +795,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     t = sub.add_parser(
         "track",
-        parents=[common, config],
+        parents=[common, config, lost],
         help="track a sequence and write a run folder",
         description="Track a sequence folder (DATASET.md) and write DIR/joints.npy (trials, frames, "
         "15, 3; world mm), poses.npy (trials, frames, 31), records/, summary.json, summary.csv, "
@@ -834,7 +859,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     c = sub.add_parser(
         "compare",
-        parents=[common, config],
+        parents=[common, config, lost],
         help="compare methods over trials (Tables 3 and 4)",
         description="The paper's Tables 3 and 4 side by side: per sequence and method, joint error "
         "and overlap (mean ± std over trials), time and fitness evaluations per frame, and a 95% "
@@ -972,8 +997,13 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 2
+    from .observe import LostViewWarning
+
     try:
-        return int(args.func(args) or 0)
+        with warnings.catch_warnings():
+            warnings.simplefilter("always", LostViewWarning)  # every lost view, as a line of its own
+            warnings.showwarning = _show_warning
+            return int(args.func(args) or 0)
     except CLIError as e:
         if args.debug and e.__cause__ is not None:
             raise

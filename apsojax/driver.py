@@ -224,9 +224,18 @@ class Tracker:
         return fit_pose(self.body, np.asarray(seq.ground_truth[frame])).pose
 
     def observations(self, seq, frame: int) -> Observations:
+        """One frame's device observations (`apsojax.observe.frame_observations`, this tracker's settings)."""
         from .observe import frame_observations
 
         return frame_observations(seq, frame, self.observe_config, self.config.fitness.coverage_points, self.cameras)
+
+    def _observe(self, seq, frame: int, config) -> tuple[Observations, tuple[str, ...]]:
+        """:meth:`observations` with ``config`` (an `ObserveConfig`), and the lost views' lines, unwarned: the
+        prefetch worker makes this, the tracking loop warns when it reaches the frame."""
+        from .observe import device_observations, observe
+
+        o = observe(seq, frame, config, self.config.fitness.coverage_points)
+        return device_observations(o, self.cameras), o.lost
 
     def problem(self, obs: Observations) -> Problem:
         """This tracker's problem for one frame's (or a stack of frames') observations."""
@@ -286,6 +295,7 @@ class Tracker:
         state: TrackState | None = None,
         first: int | None = None,
         prefetch: int = 2,
+        missing_views: str | None = None,
     ) -> TrackResult:
         """Track frames ``start+1 .. stop-1`` of ``seq`` from ``pose0`` at frame ``start`` (default: IK of the
         ground truth there).
@@ -305,9 +315,24 @@ class Tracker:
 
         The observations of the next ``prefetch`` frames are read and prepared in a worker thread while the
         device searches the current one (0: in series); errors there surface here, naming the file.
+
+        ``missing_views`` (default: the tracker's ``observe_config.missing_views``, ``"error"`` unless set):
+        ``"skip"`` tracks a frame whose view is missing or unreadable on its other views (weight 0 in the
+        fitness, the same compiled program), with a `apsojax.observe.LostViewWarning` naming the file when the
+        frame is tracked; the record's ``views`` says which views each frame used. A frame left with fewer
+        than `apsojax.observe.MIN_VIEWS` views stops the run with a `SequenceError` naming it.
         """
+        import dataclasses
+
         from tqdm.auto import tqdm
 
+        from .observe import warn_lost
+
+        if missing_views not in (None, "error", "skip"):
+            raise ValueError(f"missing_views must be 'error' or 'skip', got {missing_views!r}")
+        oc = self.observe_config
+        if missing_views is not None:
+            oc = dataclasses.replace(oc, missing_views=missing_views)
         stop = seq.n_frames if stop is None else stop
         if state is None:
             pose0 = self.pose_from_ground_truth(seq, start) if pose0 is None else pose0
@@ -321,11 +346,12 @@ class Tracker:
             state = jax.device_put(state, spec)
         records, seconds = [], []
         frames = range(first, stop)
-        with _Prefetch(lambda f: self.observations(seq, f), frames, prefetch) as observed:
+        with _Prefetch(lambda f: self._observe(seq, f, oc), frames, prefetch) as observed:
             bar = tqdm(
                 observed, total=len(frames), desc=f"{self.config.method} {seq.name}", disable=not progress, unit="frame"
             )
-            for f, obs in bar:
+            for f, (obs, lost) in bar:
+                warn_lost(lost)  # here, as the frame is tracked (the worker may be frames ahead)
                 t0 = time.perf_counter()
                 new, recs = [], []
                 for g in groups:

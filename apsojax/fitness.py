@@ -19,6 +19,11 @@ thresholds and the overlap reports of Table 4 use it).
 # (error 1), finite by construction, never NaN.
 # NOTE: the observation maps the kernel reads are distortion-free (resampled once per frame on the host,
 # `apsojax.observe.undistort_maps`), so samples are placed and read with the pinhole K alone.
+# NOTE: lost views (issue 11): every term is a mean over views, weighted by `Observations.view_weight` (1: the
+# view is scored, 0: skipped, e.g. a dropped frame), so a weight-0 view contributes nothing and the fitness is
+# the one computed on the remaining cameras alone, on the same [0, 2] scale (APSO's thresholds still apply).
+# The weights are an array: skipping a view does not recompile. A frame with no weighted view at all scores a
+# full mismatch (1 per term), never a perfect 0 (the host refuses such frames before they get here).
 """
 
 from __future__ import annotations
@@ -86,12 +91,32 @@ class FitnessConfig:
 
 
 class Observations(NamedTuple):
-    """One frame's observation maps on the device; see :func:`apsojax.observe.observe`."""
+    """One frame's observation maps on the device; see :func:`apsojax.observe.observe`.
+
+    ``view_weight`` (C,): how much each view counts in the fitness (1: scored, 0: skipped, a lost view); None
+    counts every view (`apsojax.observe.device_observations` always gives the array, so that frames with and
+    without lost views share one compiled program)."""
 
     silhouette: UInt8[Array, "C H W"]
     edges: UInt8[Array, "C H W"]
     coverage_xy: Float[Array, "C K 2"]  # sampled image-silhouette pixels, normalised undistorted coordinates
     coverage_valid: Bool[Array, "C K"]
+    view_weight: Float[Array, " C"] | None = None
+
+
+def view_weights(obs: Observations) -> Float[Array, " C"]:
+    """``obs.view_weight`` as float32, or ones (every view) when it is None."""
+    w = obs.view_weight
+    return jnp.ones(obs.silhouette.shape[0], jnp.float32) if w is None else jnp.asarray(w, jnp.float32)
+
+
+def _view_mean(x: Float[Array, "C ..."], obs: Observations) -> Float[Array, "..."]:
+    """The mean over views (axis 0) of ``x``, weighted by ``obs.view_weight``; 1 (a full mismatch) when no view
+    has weight."""
+    w = view_weights(obs)
+    total = jnp.sum(w)
+    mean = jnp.sum(w.reshape((-1,) + (1,) * (x.ndim - 1)) * x, 0) / jnp.where(total > 0, total, 1.0)
+    return jnp.where(total > 0, mean, 1.0)
 
 
 class Model(eqx.Module):
@@ -245,7 +270,7 @@ def _sums_2d(model: Model, cams: Cameras, obs: Observations, v: _Views, w_s, are
     """Silhouette and edge error sums over the cones of ``v`` (2d sampler), segments weighted by ``w_s``."""
     front = v.front[..., None]
     qx, qy = _points(v, model.grid_u, model.grid_v)  # (C, S, M)
-    s_err = jnp.mean(jnp.mean((1.0 - _sample(cams, obs.silhouette, qx, qy, front)) ** 2, -1), 0)
+    s_err = _view_mean(jnp.mean((1.0 - _sample(cams, obs.silhouette, qx, qy, front)) ** 2, -1), obs)
     ws = w_s * area_s
     return _Sums(jnp.sum(s_err * ws), jnp.sum(ws), *_edge_sums(model, cams, obs, v, w_s * length_s))
 
@@ -257,8 +282,10 @@ def _ratio(num, den):
 def _finish(config: FitnessConfig, obs: Observations, edge, surface, covered) -> Terms:
     if config.silhouette == "paper":
         return Terms(edge=edge, silhouette=surface, surface=surface, uncovered=jnp.float32(0.0))
-    cv = obs.coverage_valid.astype(jnp.float32)
+    w = view_weights(obs)
+    cv = obs.coverage_valid.astype(jnp.float32) * w[:, None]
     uncovered = jnp.sum(cv * (1.0 - covered)) / jnp.maximum(jnp.sum(cv), 1.0)
+    uncovered = jnp.where(jnp.sum(w) > 0, uncovered, 1.0)
     return Terms(edge=edge, silhouette=0.5 * (surface + uncovered), surface=surface, uncovered=uncovered)
 
 
@@ -305,7 +332,7 @@ def terms(
         iz = 1.0 / jnp.where(ok, Xc[2], 1.0)
         s_val = _sample(cams, obs.silhouette, Xc[0] * iz, Xc[1] * iz, ok)
         w_s = w_seg * model.seg_area
-        surface = _ratio(jnp.sum(jnp.mean(jnp.mean((1.0 - s_val) ** 2, -1), 0) * w_s), jnp.sum(w_s))
+        surface = _ratio(jnp.sum(_view_mean(jnp.mean((1.0 - s_val) ** 2, -1), obs) * w_s), jnp.sum(w_s))
         en, ed = _edge_sums(model, cams, obs, v, w_seg * model.seg_length)  # outlines as in the 2d sampler
         edge = _ratio(en, ed)
 
@@ -322,7 +349,7 @@ def _edge_sums(model: Model, cams: Cameras, obs: Observations, v: _Views, we):
     ue = jnp.concatenate([model.edge_u, model.edge_u])
     side = jnp.concatenate([jnp.ones_like(model.edge_u), -jnp.ones_like(model.edge_u)])
     qx, qy = _points(v, ue, side)
-    e_err = jnp.mean(jnp.mean((1.0 - _sample(cams, obs.edges, qx, qy, v.front[..., None])) ** 2, -1), 0)
+    e_err = _view_mean(jnp.mean((1.0 - _sample(cams, obs.edges, qx, qy, v.front[..., None])) ** 2, -1), obs)
     return jnp.sum(e_err * we), jnp.sum(we)
 
 

@@ -19,8 +19,9 @@ Background subtraction is made robust to two things real rooms do and the empty-
 from __future__ import annotations
 
 import functools
+import warnings
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, NamedTuple
+from typing import TYPE_CHECKING, Literal, NamedTuple
 
 import cv2
 import numpy as np
@@ -33,6 +34,8 @@ if TYPE_CHECKING:
 __all__ = [
     "ObserveConfig",
     "Observation",
+    "LostViewWarning",
+    "MIN_VIEWS",
     "silhouette_from_background",
     "silhouettes",
     "edge_map",
@@ -43,6 +46,7 @@ __all__ = [
     "undistort_maps",
     "device_observations",
     "frame_observations",
+    "warn_lost",
 ]
 
 
@@ -91,6 +95,11 @@ class ObserveConfig:
 
     **Check** (`silhouettes`): a view whose silhouette is empty, or covers more than `max_foreground_fraction`
     of its image, is refused (`apsojax.sequence.SilhouetteError`, naming the file, camera and frame).
+
+    **Lost views** (`observe`): `missing_views` is what a frame does with a view whose image (or given mask)
+    is missing or unreadable, or whose silhouette the check refuses: ``"error"`` (default) stops with that
+    error; ``"skip"`` scores the frame on its other views (the view gets weight 0 in the fitness and blank
+    maps, `LostViewWarning` names the file), as long as at least `MIN_VIEWS` remain.
     """
 
     # metadata: the bounds apsojax.config checks ("ge"/"gt" lower, "le" upper; upper bounds on sizes and
@@ -118,6 +127,20 @@ class ObserveConfig:
     edge_blur: float = field(default=1.5, metadata={"ge": 0, "le": 100})
     silhouette_blur: float = field(default=1.0, metadata={"ge": 0, "le": 100})
     max_foreground_fraction: float = field(default=0.5, metadata={"gt": 0, "le": 1})
+    missing_views: Literal["error", "skip"] = "error"
+
+    def __post_init__(self):
+        if self.missing_views not in ("error", "skip"):
+            raise ValueError(f"missing_views must be 'error' or 'skip', got {self.missing_views!r}")
+
+
+MIN_VIEWS = 2
+"""With ``missing_views: skip``, a frame that has lost views needs at least this many usable ones (one view
+alone cannot place a body in depth); fewer is a `apsojax.sequence.SequenceError` naming the frame."""
+
+
+class LostViewWarning(UserWarning):
+    """A view of a frame was skipped (``missing_views: skip``); the message names the file and the problem."""
 
 
 class Observation(NamedTuple):
@@ -128,12 +151,16 @@ class Observation(NamedTuple):
     - `coverage_points`: (C, K, 2) float32, (x, y) pixel coordinates of K foreground pixels per view
       (`sample_silhouette_pixels`), for the term that checks the image silhouette is covered by the model.
     - `coverage_valid`: (C, K) bool, False on padding rows (views with fewer than K foreground pixels).
+    - `view_valid`: (C,) bool, False for a lost view (skipped, blank maps), or None: every view is there.
+    - `lost`: one line per lost view, naming its file and what is wrong with it.
     """
 
     silhouette: np.ndarray
     edges: np.ndarray
     coverage_points: np.ndarray
     coverage_valid: np.ndarray
+    view_valid: np.ndarray | None = None
+    lost: tuple[str, ...] = ()
 
 
 def _as_grey(image: np.ndarray, what: str) -> np.ndarray:
@@ -438,36 +465,87 @@ def silhouettes(seq: Sequence, frame: int, config: ObserveConfig = ObserveConfig
     return _masks(seq, frame, config)[0]
 
 
+def _read_images(seq: Sequence, frame: int, lost: dict[int, str] | None) -> np.ndarray:
+    """The frame's (C, H, W) images. With ``lost`` (a dict: skip lost views) a view that cannot be read is
+    blank and ``lost[c]`` says why (one line naming the file); without, the first such view raises."""
+    if lost is None:
+        return seq.images(frame)
+    from .sequence import SequenceError
+
+    w, h = seq.image_size
+    images = np.zeros((len(seq.camera_names), h, w), np.uint8)
+    for c in range(len(seq.camera_names)):
+        try:
+            images[c] = seq.image(frame, c)
+        except SequenceError as e:
+            lost[c] = str(e)
+    return images
+
+
 def _masks(
-    seq: Sequence, frame: int, config: ObserveConfig, images: np.ndarray | None = None
+    seq: Sequence,
+    frame: int,
+    config: ObserveConfig,
+    images: np.ndarray | None = None,
+    lost: dict[int, str] | None = None,
 ) -> tuple[np.ndarray, list[tuple[slice, slice] | None]]:
-    """`silhouettes` (from the frame's `images` when given) and each mask's tight bounding box."""
+    """`silhouettes` (from the frame's `images` when given) and each mask's tight bounding box. With ``lost``
+    (skip mode) the views in it, and any view whose mask cannot be read or fails the check (added to it), get
+    an empty mask."""
     from .sequence import SequenceError
 
     if seq.has_silhouettes:
-        binary = np.stack([_binarize(m) for m in seq.silhouettes(frame)])
-        _check_silhouettes(seq, frame, binary, config)
+        if lost is None:
+            binary = np.stack([_binarize(m) for m in seq.silhouettes(frame)])
+        else:
+            w, h = seq.image_size
+            binary = np.zeros((len(seq.camera_names), h, w), np.uint8)
+            for c in range(len(seq.camera_names)):
+                if c in lost:
+                    continue
+                try:
+                    binary[c] = _binarize(seq.silhouette(frame, c))
+                except SequenceError as e:
+                    lost[c] = str(e)
+        _check_silhouettes(seq, frame, binary, config, lost)
+        for c in lost or ():
+            binary[c] = 0
         return binary, [_box_of(m) for m in binary]
     if not seq.has_backgrounds:
         raise SequenceError(
             f"{seq.path}: the sequence has neither silhouettes/ nor backgrounds/, so no silhouette can be "
             "extracted; add background plates (backgrounds/<cam>.png) or given masks (silhouettes/<cam>/)."
         )
-    images = seq.images(frame) if images is None else images
-    binary, boxes = _subtract_views(images, seq.backgrounds(), config)
-    _check_silhouettes(seq, frame, binary, config)
+    images = _read_images(seq, frame, lost) if images is None else images
+    if not lost:
+        binary, boxes = _subtract_views(images, seq.backgrounds(), config)
+    else:  # the views still there only
+        keep = [c for c in range(len(images)) if c not in lost]
+        binary, boxes = np.zeros_like(images), [None] * len(images)
+        if keep:
+            binary[keep], kept = _subtract_views(images[keep], seq.backgrounds()[keep], config)
+            for c, box in zip(keep, kept):
+                boxes[c] = box
+    _check_silhouettes(seq, frame, binary, config, lost)
+    for c in lost or ():
+        binary[c], boxes[c] = 0, None
     return binary, boxes
 
 
-def _check_silhouettes(seq: Sequence, frame: int, binary: np.ndarray, config: ObserveConfig) -> None:
+def _check_silhouettes(
+    seq: Sequence, frame: int, binary: np.ndarray, config: ObserveConfig, lost: dict[int, str] | None = None
+) -> None:
     """Refuse (`apsojax.sequence.SilhouetteError`) a view whose silhouette is empty (nothing to track it by: a
     wrong plate, a mask of another frame, the person out of view) or covers more than
     `max_foreground_fraction` of its image (an inverted mask, a plate of another scene, a change of light):
-    tracking on it would give a plausible-looking, wrong pose."""
+    tracking on it would give a plausible-looking, wrong pose. With ``lost`` (skip mode) such a view is added
+    to it instead, and the views already in it are not checked."""
     from .sequence import SilhouetteError
 
     f = int(frame) % seq.n_frames
     for c, cam in enumerate(seq.camera_names):
+        if lost is not None and c in lost:
+            continue
         n = int(np.count_nonzero(binary[c]))
         frac = n / binary[c].size
         if n and frac <= config.max_foreground_fraction:
@@ -484,7 +562,10 @@ def _check_silhouettes(seq: Sequence, frame: int, binary: np.ndarray, config: Ob
             if not n
             else f"covers {frac:.0%} of the image (observe.max_foreground_fraction: {config.max_foreground_fraction:g})"
         )
-        raise SilhouetteError(f"{where}: camera {cam!r}, frame {f}: the silhouette from {how} {what}; {hint}", cam, f)
+        error = SilhouetteError(f"{where}: camera {cam!r}, frame {f}: the silhouette from {how} {what}; {hint}", cam, f)
+        if lost is None:
+            raise error
+        lost[c] = str(error)
 
 
 def _subtract_views(images, plates, config) -> tuple[np.ndarray, list[tuple[slice, slice] | None]]:
@@ -695,10 +776,32 @@ def observe(
     seq: Sequence, frame: int, config: ObserveConfig = ObserveConfig(), coverage_points: int = 128
 ) -> Observation:
     """The `Observation` of one frame of a sequence: silhouettes (given or by background subtraction, see
-    `silhouettes`), their maps, edge maps and `coverage_points` silhouette samples per view."""
-    images = seq.images(frame)  # read once, for the subtraction and the edges
-    binary, boxes = _masks(seq, frame, config, images)
-    return _observation(images, binary, config, coverage_points, boxes)
+    `silhouettes`), their maps, edge maps and `coverage_points` silhouette samples per view.
+
+    With ``config.missing_views == "skip"``, a view whose image or given mask is missing or unreadable, or
+    whose silhouette the check refuses, is lost: blank maps, ``view_valid`` False, a line in ``lost``; fewer
+    than `MIN_VIEWS` usable views is a `apsojax.sequence.SequenceError` naming the frame. Without lost views
+    the result is what ``"error"`` gives (``view_valid`` None)."""
+    lost: dict[int, str] | None = {} if config.missing_views == "skip" else None
+    images = _read_images(seq, frame, lost)  # read once, for the subtraction and the edges
+    binary, boxes = _masks(seq, frame, config, images, lost)
+    obs = _observation(images, binary, config, coverage_points, boxes)
+    if not lost:
+        return obs
+    from .sequence import SequenceError
+
+    n_views = len(seq.camera_names)
+    usable = n_views - len(lost)
+    reasons = tuple(lost[c] for c in sorted(lost))
+    if usable < MIN_VIEWS:
+        f = int(frame) % seq.n_frames
+        raise SequenceError(
+            f"{seq.path}: frame {f}: only {usable} of {n_views} views usable, and tracking needs at least "
+            f"{MIN_VIEWS} (observe.missing_views: skip); lost: {' | '.join(reasons)}"
+        )
+    valid = np.ones(n_views, bool)
+    valid[sorted(lost)] = False
+    return obs._replace(view_valid=valid, lost=reasons)
 
 
 # ------------------------------------------------------------------------- to the device (distortion-free)
@@ -780,19 +883,28 @@ def device_observations(observation: Observation, cams: Cameras) -> Observations
     for c in range(cams.n):
         norm[c] = cv2.undistortPoints(pts[c].reshape(-1, 1, 2), Ks[c], dists[c]).reshape(-1, 2)
     valid = np.asarray(observation.coverage_valid, bool) & np.all(np.isfinite(norm), -1)
+    views = np.ones(cams.n, bool) if observation.view_valid is None else np.asarray(observation.view_valid, bool)
     arrays = (
         np.asarray(undistort_maps(observation.silhouette, cams), np.uint8),
         np.asarray(undistort_maps(observation.edges, cams), np.uint8),
         np.where(valid[..., None], norm, 0.0).astype(np.float32),
         valid,
+        views.astype(np.float32),  # always an array (1: scored, 0: lost), so a lost view does not recompile
     )
-    return Observations(*jax.device_put(arrays))  # one transfer call for the four (~0.3 ms less than four)
+    return Observations(*jax.device_put(arrays))  # one transfer call for the five (~0.3 ms less than five)
+
+
+def warn_lost(lost: tuple[str, ...]) -> None:
+    """A `LostViewWarning` for each line of ``lost`` (an `Observation`'s: each names a file and its problem)."""
+    for reason in lost:
+        warnings.warn(f"lost view skipped (observe.missing_views: skip): {reason}", LostViewWarning, stacklevel=3)
 
 
 def frame_observations(
     seq: Sequence, frame: int, config: ObserveConfig, coverage_points: int, cams: Cameras | None = None
 ) -> Observations:
     """:func:`observe` of one frame, then :func:`device_observations` for ``cams`` (default: the sequence's):
-    what the fitness reads for that frame."""
+    what the fitness reads for that frame (a `LostViewWarning` for each lost view)."""
     obs = observe(seq, frame, config, coverage_points=coverage_points)
+    warn_lost(obs.lost)
     return device_observations(obs, seq.cameras if cams is None else cams)

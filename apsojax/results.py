@@ -24,10 +24,14 @@ Everything here is NumPy: the device side ends at :class:`apsojax.track.FrameRec
 - ``trials``, ``frames`` (counts), ``first_frame``, ``last_frame`` (sequence indices), and ``per_trial``: a
   row per trial with the same keys (``error_mm``: mean, std_across_frames, worst, worst_frame; ``overlap``:
   mean, std_across_frames).
+- ``frames_with_skipped_views`` (how many frames were scored without some view: a lost view, see
+  ``observe.missing_views``) and ``skipped_views``, the ``[frame, camera]`` pairs skipped (camera names when
+  the summary knows them, else indices), from the ``views`` record.
 
 **A run folder** (:class:`RunWriter`): ``joints.npy`` (trials, frames, 15, 3; world mm), ``poses.npy``
 (trials, frames, 31), ``records/<field>.npy`` for the other :class:`TrackResult` fields (``fitness``,
-``quality``, ``start_level``, ``repeats``, ``evaluations``, ``result``: (trials, frames, ...); ``frames``,
+``quality``, ``start_level``, ``repeats``, ``evaluations``, ``result``, ``next_level``, ``views``: (trials,
+frames, ...); ``frames``,
 ``seconds``: (frames,)), ``summary.json``, ``summary.csv`` (a row per trial), ``config.yaml`` and
 ``body.yaml``. The arrays are preallocated for the run's frames (NaN, or −1 for integers, until written) and
 each frame is written in place, so a frame costs the same at the end of a long run as at its start. The
@@ -84,7 +88,7 @@ SPREADS = {"trials": "std_across_trials", "frames": "std_across_frames"}
 class TrackResult(NamedTuple):
     """Per trial and frame (arrays of shape (trials, frames, ...)); ``seconds`` per frame for the batch.
 
-    The first nine fields are :class:`apsojax.track.FrameRecord`'s, stacked over frames (``poses`` is its
+    The first ten fields are :class:`apsojax.track.FrameRecord`'s, stacked over frames (``poses`` is its
     ``pose``); ``result`` holds each step's PSO result code (:class:`apsojax.pso.RESULTS`, 0: the inertia
     schedule ran to its end; 1: cut short by ``max_iterations``).
     """
@@ -99,6 +103,7 @@ class TrackResult(NamedTuple):
     result: np.ndarray
     next_level: np.ndarray  # the inertia level each step starts the next frame with (with `poses`, what a
     # resumed run needs: see `resume_state`)
+    views: np.ndarray  # (trials, frames, C) bool: the views each frame was scored on (False: lost, skipped)
     seconds: np.ndarray  # (frames,) wall time of each frame's batched call (the first includes compilation)
     frames: np.ndarray  # (frames,) sequence frame indices
 
@@ -172,9 +177,13 @@ _COUNTS = ("evaluations", "repeats", "truncated")  # summed per frame: fitness e
 
 class RunningSummary:
     """The summary of a run (see the module docstring) fed frames in order, any number at a time, at a cost
-    per frame that does not grow with the frames before; :meth:`as_dict` reads it at any point."""
+    per frame that does not grow with the frames before; :meth:`as_dict` reads it at any point. ``cameras``:
+    the sequence's camera names, for ``skipped_views`` (None: camera indices)."""
 
-    def __init__(self):
+    def __init__(self, cameras=None):
+        self.cameras = None if cameras is None else tuple(cameras)
+        self.skipped: list[list] = []
+        self.frames_skipping = 0
         self.error, self.overlap = _Moments(worst=True), _Moments()
         self.trials = self.frames = 0
         self.first = self.last = self.first_seconds = None
@@ -191,6 +200,11 @@ class RunningSummary:
         counts = (chunk.evaluations, np.sum(chunk.repeats, -1), np.sum(np.asarray(chunk.result) == TRUNCATED, -1))
         for k, v in zip(_COUNTS, counts):
             self.sums[k] = self.sums[k] + np.asarray(v, np.float64).sum(1)
+        # every trial of a frame reads the same observations: the first trial's views are the frame's
+        lost = ~np.asarray(chunk.views, bool)[0]  # (frames, C)
+        self.frames_skipping += int(np.any(lost, 1).sum())
+        for i, c in zip(*np.nonzero(lost)):
+            self.skipped.append([int(frames[i]), self.cameras[c] if self.cameras else int(c)])
         secs = np.asarray(chunk.seconds, np.float64)
         if self.first_seconds is None:
             self.first_seconds, secs, self.first = float(secs[0]), secs[1:], int(frames[0])
@@ -213,14 +227,17 @@ class RunningSummary:
             | {"error_mm": self.error.stats(), "overlap": self.overlap.stats()}
             | {k: _num(np.mean(v)) if n else None for k, v in per.items()}
             | {"seconds_per_frame": spf, "first_frame_seconds": _num(self.first_seconds)}
-            | {"tracking_seconds": _num(self.first_seconds + self.rest_seconds) if n else None, "per_trial": rows}
+            | {"tracking_seconds": _num(self.first_seconds + self.rest_seconds) if n else None}
+            | {"frames_with_skipped_views": self.frames_skipping, "skipped_views": list(self.skipped)}
+            | {"per_trial": rows}
         )
 
 
-def summarise(result: TrackResult, truth: np.ndarray | None = None) -> dict[str, Any]:
+def summarise(result: TrackResult, truth: np.ndarray | None = None, cameras=None) -> dict[str, Any]:
     """The summary of ``result`` (keys in the module docstring); ``truth`` (frames, 15, 3) aligned with
-    ``result.frames`` (e.g. ``seq.ground_truth[result.frames]``), or None: error fields None."""
-    return RunningSummary().add(result, truth).as_dict()
+    ``result.frames`` (e.g. ``seq.ground_truth[result.frames]``), or None: error fields None; ``cameras``: the
+    sequence's camera names (for ``skipped_views``), or None."""
+    return RunningSummary(cameras).add(result, truth).as_dict()
 
 
 def _pm(mean, std, fmt: str) -> str:
@@ -352,7 +369,8 @@ class RunWriter:
     ``append(frame, record, seconds)`` is :meth:`apsojax.Tracker.run`'s ``on_frame``; :meth:`close` (or leaving
     a ``with`` block, which marks an exception as ``"interrupted: ..."``) ends it. ``ground_truth``: the
     sequence's (n_frames, 15, 3) joints indexed by sequence frame, or None; ``meta``: JSON-able facts of the
-    run for summary.json; ``config`` (:class:`apsojax.config.RunConfig`) and ``body``
+    run for summary.json; ``cameras``: the sequence's camera names (summary.json's ``"cameras"``, and the names
+    in ``skipped_views``); ``config`` (:class:`apsojax.config.RunConfig`) and ``body``
     (:class:`apsojax.BodyDims`) are written as config.yaml and body.yaml; ``summary_every``: the least seconds
     between two summary writes (0: after every frame).
     """
@@ -368,6 +386,7 @@ class RunWriter:
         body=None,
         initial_pose=None,
         summary_every: float = 1.0,
+        cameras=None,
     ):
         from . import __version__
 
@@ -376,10 +395,12 @@ class RunWriter:
         (self.path / "records").mkdir(exist_ok=True)
         for field in TrackResult._fields:  # a previous run's arrays would pass for this one's
             _file(self.path, field).unlink(missing_ok=True)
-        self.truth, self.summary, self.closed, self.every = ground_truth, RunningSummary(), False, summary_every
+        self.truth, self.summary, self.closed, self.every = ground_truth, RunningSummary(cameras), False, summary_every
         self._arrays: dict[str, np.ndarray] | None = None
         self._t0 = time.perf_counter()
         self.info: dict[str, Any] = {"status": "", "frames_written": 0, "frames_total": self.n, **(meta or {})}
+        if cameras is not None:
+            self.info["cameras"] = list(cameras)
         if config is not None:
             from .config import dump_config
 
@@ -417,7 +438,8 @@ class RunWriter:
             # leaves the old file, which holds the same frames)
             tmp = path.with_name(path.name + ".tmp")
             m = np.lib.format.open_memmap(tmp, mode="w+", dtype=dtype, shape=shape)
-            m[...] = np.nan if np.issubdtype(dtype, np.floating) else -1  # "not written": never a valid value
+            # "not written": never a valid value (a bool record has none; the frames and evaluations tell)
+            m[...] = np.nan if np.issubdtype(dtype, np.floating) else False if np.dtype(dtype).kind == "b" else -1
             if keep:
                 if a.ndim == 1:
                     m[:keep] = a[:keep]
@@ -461,7 +483,8 @@ class RunWriter:
         self = cls.__new__(cls)
         self.path, self.k, self.info = path, len(run.result.frames), run.info
         self.n = int(run.info["frames_total"])
-        self.truth, self.summary, self.closed, self.every = ground_truth, RunningSummary(), False, summary_every
+        cameras = run.info.get("cameras")
+        self.truth, self.summary, self.closed, self.every = ground_truth, RunningSummary(cameras), False, summary_every
         if self.k:
             truth = None if ground_truth is None else np.asarray(ground_truth)[run.result.frames]
             self.summary.add(run.result, truth)

@@ -447,12 +447,18 @@ class Sequence:
             self._ground_truth = gt if gt.dtype == np.float32 else np.asarray(gt, dtype=np.float32)
         return self._ground_truth
 
-    def check_frames(self, start: int = 0, stop: int | None = None) -> None:
+    def check_frames(self, start: int = 0, stop: int | None = None, missing_views: str = "error") -> list[str]:
         """Check that every image (and given silhouette) of frames ``start .. stop-1`` (default: all) is there
         and is a complete 8-bit PNG of the calibrated size, from the files' header and chunk headers (no
         decoding); raises `SequenceError` naming the first bad file. Damaged pixel data (a CRC mismatch) is
-        found when the frame is read."""
-        _check_frame_files(self, range(self.n_frames)[slice(start, stop)])
+        found when the frame is read.
+
+        With ``missing_views="skip"`` (`apsojax.observe.ObserveConfig.missing_views`) a bad file only raises
+        when its frame keeps fewer than `apsojax.observe.MIN_VIEWS` good views; the bad files' lines are
+        returned (tracking skips those views)."""
+        if missing_views not in ("error", "skip"):
+            raise ValueError(f"missing_views must be 'error' or 'skip', got {missing_views!r}")
+        return _check_frame_files(self, range(self.n_frames)[slice(start, stop)], missing_views == "skip")
 
     def image(self, frame: int, camera: str | int) -> np.ndarray:
         """One view of one frame, (H, W) uint8 grey; `camera` is a name or an index into `camera_names`."""
@@ -490,29 +496,51 @@ class Sequence:
         Pixels above 127 are foreground (masks stored as 0 / 1 are read as such too)."""
         if not self.has_silhouettes:
             return None
-        f = self._frame_index(frame)
-        masks = []
-        for cam in self.camera_names:
-            m = _read_grey(self.path / "silhouettes" / cam / _frame_file(f), self.image_size)
-            masks.append(np.where(m > (0 if m.max() <= 1 else 127), 255, 0).astype(np.uint8))
-        return np.stack(masks)
+        return np.stack([self.silhouette(frame, c) for c in range(len(self.camera_names))])
+
+    def silhouette(self, frame: int, camera: str | int) -> np.ndarray | None:
+        """One view's given foreground mask, (H, W) uint8 0 / 255 (as `silhouettes`), or None without masks."""
+        if not self.has_silhouettes:
+            return None
+        cam = self.camera_names[self._camera_index(camera)]
+        m = _read_grey(self.path / "silhouettes" / cam / _frame_file(self._frame_index(frame)), self.image_size)
+        return np.where(m > (0 if m.max() <= 1 else 127), 255, 0).astype(np.uint8)
 
 
-def _check_frame_files(seq: Sequence, frames: Iterable[int]) -> None:
+def _check_frame_files(seq: Sequence, frames: Iterable[int], skip: bool = False) -> list[str]:
     """Every image (and given silhouette) of ``frames`` exists, is an 8-bit PNG of the sequence's size and is
     complete (`_png_layout`: its header and chunk headers, no pixel data), so that most damage is found before
-    tracking starts rather than at the frame."""
+    tracking starts rather than at the frame. With ``skip``, a frame's bad views are collected (and returned)
+    unless fewer than `apsojax.observe.MIN_VIEWS` good ones remain."""
+    from .observe import MIN_VIEWS
+
     meta_file = seq.path / "sequence.yaml"
+    bad: list[str] = []
     for f in frames:
+        lost = []
         for cam in seq.camera_names:
             for kind in ("images", "silhouettes") if seq.has_silhouettes else ("images",):
                 p = seq.path / kind / cam / _frame_file(f)
-                if not p.exists():
-                    raise SequenceError(
-                        f"{p}: file not found ({kind} of camera {cam!r}, frame {f}; {meta_file} says frames: "
-                        f"{seq.n_frames})"
-                    )
-                _check_size(p, _png_layout(p), seq.image_size)
+                try:
+                    if not p.exists():
+                        raise SequenceError(
+                            f"{p}: file not found ({kind} of camera {cam!r}, frame {f}; {meta_file} says frames: "
+                            f"{seq.n_frames})"
+                        )
+                    _check_size(p, _png_layout(p), seq.image_size)
+                except SequenceError as e:
+                    if not skip:
+                        raise
+                    lost.append(str(e))
+                    break  # the view is lost: its mask does not matter
+        usable = len(seq.camera_names) - len(lost)
+        if lost and usable < MIN_VIEWS:
+            raise SequenceError(
+                f"{seq.path}: frame {f}: only {usable} of {len(seq.camera_names)} views usable, and tracking needs "
+                f"at least {MIN_VIEWS} (observe.missing_views: skip); lost: {' | '.join(lost)}"
+            )
+        bad += lost
+    return bad
 
 
 def load_sequence(path: str | Path) -> Sequence:

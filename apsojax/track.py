@@ -32,7 +32,16 @@ from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray
 from . import adaptive, pso
 from .body import N_DOF, joint_positions
 from .cameras import Cameras
-from .fitness import FitnessConfig, Model, Observations, coverage, fixed_part, partial_swarm_fitness, swarm_fitness
+from .fitness import (
+    FitnessConfig,
+    Model,
+    Observations,
+    coverage,
+    fixed_part,
+    partial_swarm_fitness,
+    swarm_fitness,
+    view_weights,
+)
 from .hierarchy import Hierarchy, flat_hierarchy, hpso_hierarchy, scatter_dofs
 
 __all__ = [
@@ -165,6 +174,7 @@ class FrameRecord(NamedTuple):
     evaluations: Int[Array, ""]  # fitness evaluations this frame (initial swarms included)
     result: Int[Array, " steps"]  # worst apsojax.pso.RESULTS code of each step's searches
     next_level: Int[Array, " steps"]  # inertia level each step starts the next frame with (Fig. 2)
+    views: Bool[Array, " C"]  # the views the frame was scored on (False: a lost view, skipped; see fitness)
 
 
 class StepInputs(NamedTuple):
@@ -319,5 +329,6 @@ def track_frame(
         jnp.sum(out.evaluations) + 1,
         out.result,
         out.next_level,
+        view_weights(problem.observations) > 0,
     )
     return TrackState(pose, state.pose, out.next_level, state.key, state.frame + 1), record

@@ -37,6 +37,8 @@ def record(rng, trials: int, truth) -> FrameRecord:
         repeats=rng.integers(0, 2, (trials, STEPS)).astype(np.int32),
         evaluations=np.full(trials, 7321, np.int32),
         result=rng.integers(0, 2, (trials, STEPS)).astype(np.int32),
+        next_level=rng.integers(0, 3, (trials, STEPS)).astype(np.int32),
+        views=np.ones((trials, 4), bool),
     )
 
 

@@ -440,4 +440,5 @@ def device_observations(observation: Observation, cams: Cameras) -> Observations
         edges=jnp.asarray(undistort_maps(observation.edges, cams), jnp.uint8),
         coverage_xy=jnp.asarray(np.where(valid[..., None], norm, 0.0), jnp.float32),
         coverage_valid=jnp.asarray(valid),
+        view_weight=jnp.ones(cams.n, jnp.float32),  # every view scored (the weights came with lost views)
     )

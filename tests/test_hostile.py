@@ -77,6 +77,8 @@ def _fake_record(trials: int, pose: np.ndarray):
             return np.full((trials,), 7321, np.int32)
         if name == "quality":
             return np.full((trials, 12), 1.5, np.float32)
+        if name == "views":
+            return np.ones((trials, 4), bool)
         return np.zeros((trials, 12), np.int32)
 
     return FrameRecord(*(field(f) for f in FrameRecord._fields))

@@ -36,6 +36,7 @@ def run():
                 evaluations=np.array([100, 200, 300 + f], np.int32),
                 result=np.array([[0, 1], [0, 0], [1, 1]]) * (f % 2),
                 next_level=np.full((3, 2), (f + 1) % 3, np.int32),
+                views=np.ones((3, 4), bool),
             )
         )
     return records, TrackResult.from_records(records, SECONDS, FRAMES), truth
