@@ -5,6 +5,7 @@ apsojax demo       [--frames N] [--trials K] [--seed S] [--method M] [--config F
                                                         track the bundled example walk (default: APSO, 29 frames)
 apsojax track      SEQ --out DIR [--method M] [--trials K] [--seed S] [--config FILE]
                    [--frames START:STOP] [--init-from-gt FRAME | --init-pose FILE] [--overwrite | --resume]
+                   [--missing-views error|skip]     skip: a view lost at a frame is left out of that frame
 apsojax thresholds SEQ --out FILE [--config FILE] [--frames START:STOP]     §6.2 from the ground truth
 apsojax compare    SEQ... [--trials 5] [--methods hpso apso pso] [--config FILE] [--out DIR] [--bootstrap 2000]
                    [--seed S] [--frames START:STOP] [--init-pose FILE]       Tables 3 and 4, bootstrap CIs
@@ -21,6 +22,10 @@ with) and initial_pose.npy, each frame appended as it is tracked; a run stopped 
 computed, marked ``"status": "interrupted: ..."``, and a killed one continues with ``--resume`` (bitwise the
 uninterrupted run). An ``--out`` inside an input folder is refused; one holding another run needs
 ``--overwrite`` (which removes that run's files only). Seeds are 0 .. 2³² − 1.
+
+``--missing-views skip`` (``track``, ``compare``, ``demo``; config ``observe.missing_views``) tracks a frame whose
+view is missing or unreadable on its other views (at least 2), with one ``apsojax: warning: ...`` line naming
+the file; records/views.npy and summary.json (``frames_with_skipped_views``, ``skipped_views``) record it.
 
 Every command takes ``--config FILE`` where it tracks (see ``apsojax/configs/default.yaml``), ``--debug``
 (show a traceback on error) and ``--progress/--no-progress`` (default: bars when stderr is a terminal).

@@ -8,6 +8,7 @@ frame).
 
 from __future__ import annotations
 
+import dataclasses
 import queue
 import threading
 import time
@@ -223,19 +224,19 @@ class Tracker:
             raise ValueError(f"{seq.path}: the sequence has no ground truth; give an initial pose")
         return fit_pose(self.body, np.asarray(seq.ground_truth[frame])).pose
 
-    def observations(self, seq, frame: int) -> Observations:
-        """One frame's device observations (`apsojax.observe.frame_observations`, this tracker's settings)."""
+    def observations(
+        self, seq, frame: int, *, missing_views: str | None = None, lost: list | None = None
+    ) -> Observations:
+        """One frame's device observations (`apsojax.observe.frame_observations`) with this tracker's settings,
+        ``missing_views`` overriding its ``observe_config.missing_views``. A lost view's line
+        (`apsojax.observe.Observation.lost`) is appended to ``lost`` when given (:meth:`run`'s worker thread:
+        the tracking loop warns when it reaches the frame), else warned here (`LostViewWarning`)."""
         from .observe import frame_observations
 
-        return frame_observations(seq, frame, self.observe_config, self.config.fitness.coverage_points, self.cameras)
-
-    def _observe(self, seq, frame: int, config) -> tuple[Observations, tuple[str, ...]]:
-        """:meth:`observations` with ``config`` (an `ObserveConfig`), and the lost views' lines, unwarned: the
-        prefetch worker makes this, the tracking loop warns when it reaches the frame."""
-        from .observe import device_observations, observe
-
-        o = observe(seq, frame, config, self.config.fitness.coverage_points)
-        return device_observations(o, self.cameras), o.lost
+        oc = self.observe_config
+        if missing_views is not None:
+            oc = dataclasses.replace(oc, missing_views=missing_views)
+        return frame_observations(seq, frame, oc, self.config.fitness.coverage_points, self.cameras, lost)
 
     def problem(self, obs: Observations) -> Problem:
         """This tracker's problem for one frame's (or a stack of frames') observations."""
@@ -322,17 +323,17 @@ class Tracker:
         frame is tracked; the record's ``views`` says which views each frame used. A frame left with fewer
         than `apsojax.observe.MIN_VIEWS` views stops the run with a `SequenceError` naming it.
         """
-        import dataclasses
-
         from tqdm.auto import tqdm
 
         from .observe import warn_lost
 
         if missing_views not in (None, "error", "skip"):
             raise ValueError(f"missing_views must be 'error' or 'skip', got {missing_views!r}")
-        oc = self.observe_config
-        if missing_views is not None:
-            oc = dataclasses.replace(oc, missing_views=missing_views)
+
+        def observed(f):  # in the worker thread: no warning there
+            lost: list[str] = []
+            return self.observations(seq, f, missing_views=missing_views, lost=lost), tuple(lost)
+
         stop = seq.n_frames if stop is None else stop
         if state is None:
             pose0 = self.pose_from_ground_truth(seq, start) if pose0 is None else pose0
@@ -346,9 +347,9 @@ class Tracker:
             state = jax.device_put(state, spec)
         records, seconds = [], []
         frames = range(first, stop)
-        with _Prefetch(lambda f: self._observe(seq, f, oc), frames, prefetch) as observed:
+        with _Prefetch(observed, frames, prefetch) as prepared:
             bar = tqdm(
-                observed, total=len(frames), desc=f"{self.config.method} {seq.name}", disable=not progress, unit="frame"
+                prepared, total=len(frames), desc=f"{self.config.method} {seq.name}", disable=not progress, unit="frame"
             )
             for f, (obs, lost) in bar:
                 warn_lost(lost)  # here, as the frame is tracked (the worker may be frames ahead)

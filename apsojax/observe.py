@@ -134,6 +134,14 @@ class ObserveConfig:
             raise ValueError(f"missing_views must be 'error' or 'skip', got {self.missing_views!r}")
 
 
+# NOTE: lost views (issue 11, item 4), choices the issue leaves open:
+# * what is lost: a view whose image or given mask is missing or unreadable (any `SequenceError` reading it),
+#   and also one whose silhouette `_check_silhouettes` refuses (empty, or most of the image): a dropped frame
+#   often arrives as a black or frozen image, and that check is what catches it; with "error" both stop the run.
+# * a lost view keeps its place (the arrays stay (C, ...), blank maps, weight 0 in the fitness), so the frame
+#   program is the same; the initial frame follows the same rule (the radius calibration reads it).
+# * fewer than MIN_VIEWS usable views is an error naming the frame rather than a frame tracked on one view
+#   (or none), which would give a plausible-looking pose with no depth.
 MIN_VIEWS = 2
 """With ``missing_views: skip``, a frame that has lost views needs at least this many usable ones (one view
 alone cannot place a body in depth); fewer is a `apsojax.sequence.SequenceError` naming the frame."""
@@ -901,10 +909,19 @@ def warn_lost(lost: tuple[str, ...]) -> None:
 
 
 def frame_observations(
-    seq: Sequence, frame: int, config: ObserveConfig, coverage_points: int, cams: Cameras | None = None
+    seq: Sequence,
+    frame: int,
+    config: ObserveConfig,
+    coverage_points: int,
+    cams: Cameras | None = None,
+    lost: list[str] | None = None,
 ) -> Observations:
     """:func:`observe` of one frame, then :func:`device_observations` for ``cams`` (default: the sequence's):
-    what the fitness reads for that frame (a `LostViewWarning` for each lost view)."""
+    what the fitness reads for that frame. Each lost view's line (`Observation.lost`) is appended to ``lost``
+    when given, else warned (`LostViewWarning`)."""
     obs = observe(seq, frame, config, coverage_points=coverage_points)
-    warn_lost(obs.lost)
+    if lost is None:
+        warn_lost(obs.lost)
+    else:
+        lost.extend(obs.lost)
     return device_observations(obs, seq.cameras if cams is None else cams)

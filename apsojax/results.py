@@ -104,6 +104,8 @@ class TrackResult(NamedTuple):
     next_level: np.ndarray  # the inertia level each step starts the next frame with (with `poses`, what a
     # resumed run needs: see `resume_state`)
     views: np.ndarray  # (trials, frames, C) bool: the views each frame was scored on (False: lost, skipped)
+    # NOTE: per trial although every trial of a frame reads the same views: it is a FrameRecord field like the
+    # others, so the run folder, resume, chunks and multi-host gathering carry it with no code of their own.
     seconds: np.ndarray  # (frames,) wall time of each frame's batched call (the first includes compilation)
     frames: np.ndarray  # (frames,) sequence frame indices
 

@@ -142,10 +142,10 @@ def test_track_writes_every_file(run_dir, example_path, files):
 def test_track_keeps_what_was_computed_when_interrupted(run_dir, example_path, files, monkeypatch, capsys):
     real = Tracker.observations
 
-    def failing(self, seq, frame):
+    def failing(self, seq, frame, **kw):
         if frame == 2:
             raise RuntimeError("disk on fire")
-        return real(self, seq, frame)
+        return real(self, seq, frame, **kw)
 
     monkeypatch.setattr(Tracker, "observations", failing)
     out = files / "interrupted"

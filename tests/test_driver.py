@@ -148,11 +148,11 @@ def test_prefetched_observations_keep_order_and_surface_errors(example_seq, exam
     real = tr.observations
     asked = []
 
-    def observations(seq, f):
+    def observations(seq, f, **kw):
         asked.append(f)
         if f == 3:
             raise ValueError(f"{seq.path}/images/cam2/{f:06d}.png: not a PNG")
-        return real(seq, f)
+        return real(seq, f, **kw)
 
     tr.observations = observations
     seen = []

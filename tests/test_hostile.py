@@ -673,6 +673,22 @@ CASES = [
         r"images/cam0/000000\.png: could not read as an image: corrupt PNG \(CRC mismatch",
     ),
     C("img-folder-missing", remove("S/images/cam3"), track, 1, r"images/cam3: image folder of camera 'cam3' not found"),
+    # lost views (--missing-views skip) need 2 usable views a frame: found by the frame check, or (a CRC) at the
+    # initial frame's read
+    C(
+        "img-lost-views-too-many",
+        both(*(remove(f"S/images/{cam}/000001.png") for cam in CAMS[:3])),
+        lambda e: track(e, "--missing-views", "skip"),
+        1,
+        r"S: frame 1: only 1 of 4 views usable, and tracking needs at least 2 .*cam0/000001\.png: file not found",
+    ),
+    C(
+        "img-lost-views-corrupt-too-many",
+        both(*(image(cam, 0, flip_idat_byte) for cam in CAMS[1:])),
+        lambda e: track(e, "--missing-views", "skip"),
+        1,
+        r"S: frame 0: only 1 of 4 views usable, and tracking needs at least 2 .*cam1/000000\.png: .*CRC mismatch",
+    ),
     C("img-is-folder", image("cam1", 1, make_dir), track, 1, r"images/cam1/000001\.png: is a folder, not a PNG"),
     C(
         "img-npy-content",
@@ -884,6 +900,13 @@ CASES = [
     C("cfg-yaml-bomb", config(yaml_bomb("pso")), track_cfg, 1, r"c\.yaml: not valid YAML .*\(a YAML bomb"),
     C("cfg-missing", None, track_cfg, 1, r"c\.yaml: configuration file not found"),
     C(
+        "cfg-missing-views",
+        config("observe: {missing_views: ignore}\n"),
+        track_cfg,
+        1,
+        r"c\.yaml: observe\.missing_views: must be one of error, skip, got 'ignore'",
+    ),
+    C(
         "cfg-not-utf8",
         config(b"pso: {c1: \xff}\n"),
         track_cfg,
@@ -927,6 +950,13 @@ CASES = [
         r"t\.yaml: thresholds must be finite numbers \(within float32\)",
     ),
     # -------------------------------------------------------------------------------- CLI flags
+    C(
+        "flag-missing-views",
+        None,
+        lambda e: track(e, "--missing-views", "ignore"),
+        2,
+        r"argument --missing-views: invalid choice: 'ignore'",
+    ),
     C(
         "flag-trials-0",
         None,

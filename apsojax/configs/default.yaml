@@ -68,9 +68,9 @@ observe:                      # image cues (host side, OpenCV): see apsojax.obse
   edge_blur: 1.5              # Gaussian sigma smoothing the edge map
   silhouette_blur: 1.0        # Gaussian sigma of the silhouette map (0: the binary mask)
   max_foreground_fraction: 0.5 # a view whose silhouette is empty, or covers more than this fraction of its image, is refused
-  missing_views: error        # a view whose image (or mask) is missing or unreadable, or whose silhouette is refused, at a
-                              # frame: error (stop) or skip (track that frame on the other views, at least 2; a warning
-                              # names the file; records/views.npy and summary.json say which views were skipped)
+  missing_views: error        # error | skip: a view lost at a frame (its image or mask missing or unreadable, or its
+                              # silhouette refused) stops the run, or is skipped for that frame (tracked on the other
+                              # views, at least 2; a warning names the file; records/views.npy and summary.json say which)
 
 body: null                    # a BodyDims YAML (lengths:, radii:) or null: estimated from the ground truth of the
                               # initial frame (a sequence without ground truth needs one)
