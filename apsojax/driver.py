@@ -8,6 +8,7 @@ frame).
 
 from __future__ import annotations
 
+import dataclasses
 import queue
 import threading
 import time
@@ -225,10 +226,19 @@ class Tracker:
             raise ValueError(f"{seq.path}: the sequence has no ground truth; give an initial pose")
         return fit_pose(self.body, np.asarray(seq.ground_truth[frame])).pose
 
-    def observations(self, seq, frame: int) -> Observations:
+    def observations(
+        self, seq, frame: int, *, missing_views: str | None = None, lost: list | None = None
+    ) -> Observations:
+        """One frame's device observations (`apsojax.observe.frame_observations`) with this tracker's settings,
+        ``missing_views`` overriding its ``observe_config.missing_views``. A lost view's line
+        (`apsojax.observe.Observation.lost`) is appended to ``lost`` when given (:meth:`run`'s worker thread:
+        the tracking loop warns when it reaches the frame), else warned here (`LostViewWarning`)."""
         from .observe import frame_observations
 
-        return frame_observations(seq, frame, self.observe_config, self.config.fitness.coverage_points, self.cameras)
+        oc = self.observe_config
+        if missing_views is not None:
+            oc = dataclasses.replace(oc, missing_views=missing_views)
+        return frame_observations(seq, frame, oc, self.config.fitness.coverage_points, self.cameras, lost)
 
     def problem(self, obs: Observations) -> Problem:
         """This tracker's problem for one frame's (or a stack of frames') observations."""
@@ -288,6 +298,7 @@ class Tracker:
         state: TrackState | None = None,
         first: int | None = None,
         prefetch: int = 2,
+        missing_views: str | None = None,
     ) -> TrackResult:
         """Track frames ``start+1 .. stop-1`` of ``seq`` from ``pose0`` at frame ``start`` (default: IK of the
         ground truth there).
@@ -307,8 +318,23 @@ class Tracker:
 
         The observations of the next ``prefetch`` frames are read and prepared in a worker thread while the
         device searches the current one (0: in series); errors there surface here, naming the file.
+
+        ``missing_views`` (default: the tracker's ``observe_config.missing_views``, ``"error"`` unless set):
+        ``"skip"`` tracks a frame whose view is missing or unreadable on its other views (weight 0 in the
+        fitness, the same compiled program), with a `apsojax.observe.LostViewWarning` naming the file when the
+        frame is tracked; the record's ``views`` says which views each frame used. A frame left with fewer
+        than `apsojax.observe.MIN_VIEWS` views stops the run with a `SequenceError` naming it.
         """
         from tqdm.auto import tqdm
+
+        from .observe import warn_lost
+
+        if missing_views not in (None, "error", "skip"):
+            raise ValueError(f"missing_views must be 'error' or 'skip', got {missing_views!r}")
+
+        def observed(f):  # in the worker thread: no warning there
+            lost: list[str] = []
+            return self.observations(seq, f, missing_views=missing_views, lost=lost), tuple(lost)
 
         stop = seq.n_frames if stop is None else stop
         if state is None:
@@ -323,11 +349,12 @@ class Tracker:
             state = jax.device_put(state, spec)
         records, seconds = [], []
         frames = range(first, stop)
-        with _Prefetch(lambda f: self.observations(seq, f), frames, prefetch) as observed:
+        with _Prefetch(observed, frames, prefetch) as prepared:
             bar = tqdm(
-                observed, total=len(frames), desc=f"{self.config.method} {seq.name}", disable=not progress, unit="frame"
+                prepared, total=len(frames), desc=f"{self.config.method} {seq.name}", disable=not progress, unit="frame"
             )
-            for f, obs in bar:
+            for f, (obs, lost) in bar:
+                warn_lost(lost)  # here, as the frame is tracked (the worker may be frames ahead)
                 t0 = time.perf_counter()
                 new, recs = [], []
                 for g in groups:
