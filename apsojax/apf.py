@@ -53,7 +53,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float, PRNGKeyArray
 
 from .body import N_DOF, joint_positions
-from .fitness import swarm_fitness
+from .fitness import swarm_fitness, view_weights
 from .hierarchy import Hierarchy
 from .track import FrameRecord, Problem, TrackerConfig, TrackerParams, TrackState
 
@@ -169,5 +169,6 @@ def apf_frame(
         jnp.int32(n_layers * n + 1),
         jnp.zeros((steps,), jnp.int32),
         state.level,
+        view_weights(problem.observations) > 0,
     )
     return TrackState(pose, state.pose, state.level, state.key, state.frame + 1), record
