@@ -15,6 +15,7 @@ from . import (
     fitness,
     hierarchy,
     ik,
+    initialise,
     mocap,
     observe,
     pso,
@@ -30,6 +31,7 @@ from .driver import Tracker
 from .fitness import FitnessConfig, Observations, make_model, quality, swarm_fitness, terms
 from .hierarchy import TABLE2, Hierarchy, Step, flat_hierarchy, hpso_hierarchy
 from .ik import fit_pose, fit_sequence
+from .initialise import InitConfig, Initialisation, initialise, visual_hull  # noqa: F811 (aj.initialise: the function)
 from .mocap import BVHError, joints15, load_bvh, load_clip
 from .observe import ObserveConfig, device_observations, observe  # noqa: F811 (aj.observe is the function)
 from .pso import PSO, RESULTS, PSOMinimiser, PSOParams, minimise, minimise_box

@@ -5,6 +5,7 @@ apsojax demo       [--frames N] [--trials K] [--seed S] [--method M] [--config F
                                                         track the bundled example walk (default: APSO, 29 frames)
 apsojax track      SEQ --out DIR [--method M] [--trials K] [--seed S] [--config FILE]
                    [--frames START:STOP] [--init-from-gt FRAME | --init-pose FILE] [--overwrite | --resume]
+                   [--keypoints DIR]     (no ground truth, no --init-pose: the first frame from the images)
 apsojax thresholds SEQ --out FILE [--config FILE] [--frames START:STOP]     §6.2 from the ground truth
 apsojax compare    SEQ... [--trials 5] [--methods hpso apso pso] [--config FILE] [--out DIR] [--bootstrap 2000]
                    [--seed S] [--frames START:STOP] [--init-pose FILE]       Tables 3 and 4, bootstrap CIs
@@ -224,12 +225,18 @@ def _within_limits(p: Path, pose):
     return pose
 
 
-def _prepare(seq, cfg, *, start: int, init_from_gt: int | None = None, init_pose: str | None = None):
+def _prepare(seq, cfg, *, start: int, init_from_gt: int | None = None, init_pose: str | None = None, keypoints=None):
     """The tracker, the initial pose at frame ``start``, where that pose came from, and the body dimensions.
 
     The body is decided in one place (:func:`apsojax.calibrate.resolve_body`): the config's `body:` file, else
-    estimated from the ground truth and its radii calibrated at the initial pose, whichever way it was given."""
+    estimated from the ground truth and its radii calibrated at the initial pose, whichever way it was given.
+    Without ground truth and without ``init_pose`` the first frame is found from the images
+    (:func:`apsojax.initialise.initialise`)."""
     gt = seq.ground_truth
+    if keypoints is not None and (gt is not None or init_pose is not None or init_from_gt is not None):
+        raise CLIError(
+            "--keypoints is only used to initialise a sequence without ground truth and without --init-pose", 2
+        )
     if init_from_gt is not None:
         if gt is None:
             raise CLIError(
@@ -239,10 +246,7 @@ def _prepare(seq, cfg, *, start: int, init_from_gt: int | None = None, init_pose
         if not 0 <= init_from_gt < seq.n_frames:
             raise CLIError(f"--init-from-gt {init_from_gt}: frame out of range 0..{seq.n_frames - 1}", 2)
     elif gt is None and init_pose is None:
-        raise CLIError(
-            f"{seq.path}: the sequence has no ground truth to take the initial pose from; give "
-            "--init-pose FILE (and body: in the --config)"
-        )
+        return _self_initialise(seq, cfg, start=start, keypoints=keypoints)
     if gt is None and cfg.body is None:
         raise CLIError(
             f"{seq.path}: the sequence has no ground truth to estimate the body from; set body: in the "
@@ -255,6 +259,34 @@ def _prepare(seq, cfg, *, start: int, init_from_gt: int | None = None, init_pose
     frame = start if init_from_gt is None else init_from_gt
     tracker = cfg.tracker(seq, frame=frame)
     return tracker, tracker.pose_from_ground_truth(seq, frame), f"IK of ground-truth frame {frame}", tracker.dims
+
+
+def _self_initialise(seq, cfg, *, start: int, keypoints=None):
+    """The first frame and body from the images alone (`apsojax.initialise`), said in one line; the tracker
+    carries what was done (``tracker.initialisation``) for the run's summary.json."""
+    from .initialise import initialise
+
+    dims = cfg.body_dims()
+    if keypoints is not None and not Path(keypoints).is_dir():
+        raise CLIError(f"--keypoints {keypoints}: not a folder (expected DIR/<camera>/*.json, OpenPose)", 2)
+    print(
+        f"{seq.path}: no ground truth and no --init-pose: initialising frame {start} from the images "
+        "(visual hull, global search)",
+        flush=True,
+    )
+    try:
+        res = initialise(seq, start, tracking=cfg.tracking, observe_config=cfg.observe, dims=dims, keypoints=keypoints)
+    except ValueError as e:
+        raise CLIError(_one_line(e)) from e
+    tracker = cfg.tracker(seq, frame=start, pose=res.pose, dims=res.dims)
+    tracker.initialisation = res
+    print(
+        f"Self-initialised frame {start}: hull height {res.hull.height_mm:.0f} mm ({res.hull.voxel_mm:g} mm voxels), "
+        f"hypothesis '{res.chosen}' of {len(res.hypotheses)}, fitness {res.fitness:.4f}, "
+        f"{res.evaluations} evaluations",
+        flush=True,
+    )
+    return tracker, res.pose, f"self-initialised from the images of frame {start} ({res.chosen})", res.dims
 
 
 def _track_frames(tracker, seq, pose0, *, trials, seed, start, stop, progress, on_frame=None, state=None, first=None):
@@ -364,6 +396,8 @@ def _run_to_dir(args, seq, cfg, tracker, pose0, init_desc, dims, start, stop, ou
         sequence = {"name": seq.name, "path": str(Path(seq.path).resolve()), "frames": seq.n_frames}
         meta = {"method": cfg.method, "sequence": {**sequence, "ground_truth": seq.ground_truth is not None}}
         meta.update(start=start, stop=stop, trials=args.trials, seed=args.seed, initial_pose=init_desc)
+        if getattr(tracker, "initialisation", None) is not None:
+            meta["initialisation"] = tracker.initialisation.info()
         if resumed is None:
             writer = RunWriter(
                 out, n, ground_truth=seq.ground_truth, meta=meta, config=cfg, body=dims, initial_pose=pose0
@@ -482,7 +516,7 @@ def cmd_track(args) -> int:
         print(f"Resuming {out}: {len(resumed.result.frames)} of {stop - start - 1} frames done", flush=True)
     else:
         tracker, pose0, init, dims = _prepare(
-            seq, cfg, start=start, init_from_gt=args.init_from_gt, init_pose=args.init_pose
+            seq, cfg, start=start, init_from_gt=args.init_from_gt, init_pose=args.init_pose, keypoints=args.keypoints
         )
     _, wall = _run_to_dir(args, seq, cfg, tracker, pose0, init, dims, start, stop, out, resumed)
     print(_run_table(read_run(out).summary))
@@ -815,7 +849,14 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument(
         "--init-pose",
         metavar="FILE",
-        help="initial pose: a .npy of 31 values or a YAML mapping of DOF names (for sequences without ground truth)",
+        help="initial pose: a .npy of 31 values or a YAML mapping of DOF names (default without ground truth: "
+        "found from the first frame's images, see apsojax.initialise)",
+    )
+    t.add_argument(
+        "--keypoints",
+        metavar="DIR",
+        help="optional, for the self-initialisation: OpenPose JSON files per camera (DIR/<camera>/*.json) "
+        "whose triangulation seeds one more hypothesis",
     )
     t.set_defaults(func=cmd_track)
 

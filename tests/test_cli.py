@@ -193,8 +193,7 @@ def test_no_ground_truth(no_truth, tmp_path, capsys):
     assert "ground truth" in line and str(no_truth) in line
     line = _one_error_line(capsys, main(["track", str(no_truth), "--out", str(tmp_path / "o"), "--init-from-gt", "0"]))
     assert "--init-from-gt" in line and "ground truth" in line
-    line = _one_error_line(capsys, main(["track", str(no_truth), "--out", str(tmp_path / "o")]))
-    assert "--init-pose" in line
+    # (without --init-pose it self-initialises: tests/test_initialise.py)
     assert not (tmp_path / "t.yaml").exists()
 
 

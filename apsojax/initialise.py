@@ -1,0 +1,687 @@
+"""A first frame from the images alone: visual hull, body size, global pose search (issue #10, item 3).
+
+The paper (Ivekovic et al. 2010, §7) starts every sequence from a known first pose. Without ground truth and
+without ``--init-pose`` this module finds one:
+
+1. **Visual hull** (Laurentini 1994) of the frame's silhouettes: voxels whose centre projects inside the
+   silhouette in every camera (`visual_hull`), carved coarse to fine inside the cameras' common view around the
+   rig centre, and the largest 26-connected component kept. Its extent along the sequence's ``up`` gives the
+   floor and the stature, its cross-section at hip level the root, and the principal axis of its
+   cross-section at chest level the shoulder line (so the facing direction up to sign).
+2. **Body lengths from the stature** (`dims_from_height`): long-bone lengths as fractions of height from
+   Winter, *Biomechanics and Motor Control of Human Movement* (4th ed. 2009), Fig. 4.1 (after Drillis &
+   Contini 1966); the rest of the project's default body scaled by height.
+3. **Global search** of the pose (`global_search`): for each heading hypothesis (the shoulder line's two
+   normals, and the two turns a quarter away, in case the cross-section is round or the arms point forward),
+   the tracker's own frame program (Table 2's 12 HPSO steps, §5) with more particles and wide boxes, run as a
+   few passes of shrinking range, every hypothesis and restart a trial of one batched call; the pose of best
+   whole-body fitness wins.
+4. **Radius calibration** at that pose (`apsojax.calibrate.resolve_body`), then one more narrow pass with the
+   calibrated body.
+
+Optionally `keypoint_seed` triangulates 2D keypoints the user already has (OpenPose JSON per camera) into a
+root, heading and arm/leg directions for an extra hypothesis; never required, no model is run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+from typing import NamedTuple
+
+import cv2
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .body import DOF_INDEX, N_DOF, Body, BodyDims, _up_rotation
+from .cameras import Cameras, project
+from .hierarchy import Hierarchy, Step
+
+__all__ = [
+    "InitConfig",
+    "Hull",
+    "Hypothesis",
+    "Initialisation",
+    "rig_centre",
+    "visual_hull",
+    "dims_from_height",
+    "hypotheses",
+    "global_search",
+    "initialise",
+    "read_openpose",
+    "keypoint_seed",
+]
+
+# Winter (2009), Fig. 4.1: heights of joint centres above the sole and segment lengths, as fractions of the
+# stature H.
+WINTER = {
+    "hip": 0.530,  # greater trochanter
+    "knee": 0.285,
+    "ankle": 0.039,
+    "shoulder": 0.818,
+    "upper_arm": 0.186,
+    "forearm": 0.146,
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class InitConfig:
+    """Settings of the self-initialisation.
+
+    **Arguments:**
+    - `voxel_mm`: the fine voxel size of the visual hull (the coarse pass uses `coarse_factor` times it).
+    - `particles`: swarm size of each HPSO step in the global search (the tracker's: 10).
+    - `range_scales`: one pass of the 12 steps per entry, each step's box ``half_range × scale``
+      (`hierarchy.TABLE2`), each pass starting where the previous one ended.
+    - `restarts`: independent searches of each kept hypothesis in the narrower passes.
+    - `headings`: heading hypotheses, evenly spaced from the hull's facing estimate (4: front, back and the
+      two sides; 2: front/back only), each with the left or (`leg_phases`) the right leg forward.
+    - `keep`: hypotheses kept after the first (widest) pass, searched further.
+    - `refine_scales`: passes after the radius calibration, from the winner, with the calibrated body.
+    - `seed`: the searches' random key.
+    """
+
+    voxel_mm: float = 20.0
+    coarse_factor: int = 5
+    particles: int = 40
+    range_scales: tuple[float, ...] = (1.0, 0.5, 0.25)
+    restarts: int = 2
+    headings: int = 4
+    leg_phases: bool = True
+    keep: int = 2
+    refine_scales: tuple[float, ...] = (0.25,)
+    seed: int = 0
+
+    def __post_init__(self):
+        if not (math.isfinite(self.voxel_mm) and 2.0 <= self.voxel_mm <= 200.0):
+            raise ValueError(f"voxel_mm must be in [2, 200] mm, got {self.voxel_mm!r}")
+        if self.headings < 1 or self.restarts < 1 or self.particles < 2 or self.coarse_factor < 1:
+            raise ValueError("headings, restarts and coarse_factor must be >= 1, particles >= 2")
+        if not self.range_scales or not all(s > 0 and math.isfinite(s) for s in self.range_scales + self.refine_scales):
+            raise ValueError(f"range_scales must be positive, got {self.range_scales!r} / {self.refine_scales!r}")
+
+
+class Hull(NamedTuple):
+    """The visual hull of one frame and what it tells about the person (world mm)."""
+
+    voxels: np.ndarray  # (N, 3) centres of the largest component's voxels
+    voxel_mm: float
+    floor: float  # lowest point along up (sole)
+    height_mm: float  # extent along up (sole to top of head)
+    root: np.ndarray  # (3,) pelvis (hip-joint midpoint) estimate
+    facing: np.ndarray  # (3,) horizontal unit normal of the shoulder line (the sign is a hypothesis)
+    elongation: float  # major / minor std of the chest cross-section (near 1: the facing is unreliable)
+
+
+class Hypothesis(NamedTuple):
+    name: str
+    heading_deg: float  # gamma1 of the start pose, degrees
+    first_fitness: float  # whole-body fitness after the first (widest) pass
+    fitness: float  # best over its restarts after the narrower passes (NaN: not kept)
+
+
+class Initialisation(NamedTuple):
+    """What `initialise` found."""
+
+    pose: np.ndarray  # (31,) the first frame's pose
+    dims: BodyDims  # lengths from the hull's height (or given), radii calibrated at `pose`
+    fitness: float  # whole-body fitness of `pose` with `dims`
+    hull: Hull
+    hypotheses: tuple[Hypothesis, ...]
+    chosen: str  # the winning hypothesis
+    evaluations: int  # fitness evaluations of the searches (all hypotheses, restarts and passes)
+    calibration: object  # apsojax.calibrate.Calibration or None
+
+    def info(self) -> dict:
+        """A JSON-able summary (for a run's summary.json)."""
+        return {
+            "method": "visual hull + global HPSO search (apsojax.initialise)",
+            "hull_height_mm": round(float(self.hull.height_mm), 1),
+            "voxel_mm": float(self.hull.voxel_mm),
+            "hull_voxels": int(len(self.hull.voxels)),
+            "root_mm": [round(float(v), 1) for v in self.hull.root],
+            "chosen": self.chosen,
+            "fitness": round(float(self.fitness), 5),
+            "hypotheses": [
+                {
+                    "name": h.name,
+                    "heading_deg": round(h.heading_deg, 1),
+                    "first_pass_fitness": round(h.first_fitness, 5),
+                    "fitness": None if math.isnan(h.fitness) else round(h.fitness, 5),
+                }
+                for h in self.hypotheses
+            ],  # fmt: skip
+            "evaluations": int(self.evaluations),
+        }
+
+
+# ---------------------------------------------------------------------------------------------- visual hull
+
+
+def rig_centre(cams: Cameras) -> np.ndarray:
+    """The point nearest (least squares) to every camera's optical axis, world mm."""
+    R = np.asarray(cams.R, np.float64)
+    c = -np.einsum("cji,cj->ci", R, np.asarray(cams.t, np.float64))
+    d = R[:, 2, :]  # optical axes in the world
+    P = np.eye(3)[None] - d[:, :, None] * d[:, None, :]
+    return np.linalg.lstsq(P.sum(0), np.einsum("cij,cj->i", P, c), rcond=None)[0]
+
+
+@jax.jit
+def _project_chunk(cams: Cameras, X):
+    uv, valid = project(cams, X)
+    depth = jnp.einsum("cij,pj->cpi", cams.R, X)[..., 2] + cams.t[:, None, 2]
+    return uv, valid, depth
+
+
+_CHUNK = 1 << 16
+
+
+def _carve(cams: Cameras, dist: np.ndarray, X: np.ndarray, reach_mm: float) -> np.ndarray:
+    """Voxels (centres ``X``) kept by every camera: their projection lies within ``reach_mm``'s projection
+    of the silhouette (``dist``: per camera, pixels to the nearest silhouette pixel); outside an image: carved.
+    Projection with the cameras' distortion (`apsojax.cameras.project`), in fixed-size chunks (one compile)."""
+    C, H, W = dist.shape
+    fx = np.asarray(cams.K, np.float64)[:, 0, 0]
+    keep = np.empty(len(X), bool)
+    for s in range(0, len(X), _CHUNK):
+        x = X[s : s + _CHUNK]
+        pad = np.zeros((_CHUNK, 3), np.float32)
+        pad[: len(x)] = x
+        uv, valid, depth = (np.asarray(a) for a in _project_chunk(cams, jnp.asarray(pad)))
+        uv, valid, depth = uv[:, : len(x)], valid[:, : len(x)], depth[:, : len(x)]
+        u, v = np.rint(uv[..., 0]), np.rint(uv[..., 1])
+        inside = valid & (u >= 0) & (u < W) & (v >= 0) & (v < H)
+        ui, vi = np.where(inside, u, 0).astype(np.intp), np.where(inside, v, 0).astype(np.intp)
+        d = dist[np.arange(C)[:, None], vi, ui]
+        r = fx[:, None] * reach_mm / np.maximum(depth, 1.0) + 0.5
+        keep[s : s + len(x)] = np.all(inside & (d <= r), axis=0)
+    return keep
+
+
+def _grid(lo: np.ndarray, hi: np.ndarray, step: float) -> tuple[np.ndarray, tuple[int, int, int]]:
+    n = np.maximum(np.ceil((hi - lo) / step).astype(int), 1)
+    axes = [lo[i] + step * (np.arange(n[i]) + 0.5) for i in range(3)]
+    X = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+    return X.astype(np.float32), tuple(int(k) for k in n)
+
+
+def _largest_component(keep: np.ndarray, shape: tuple[int, int, int]) -> np.ndarray:
+    from scipy import ndimage  # a dependency of jax
+
+    labels, n = ndimage.label(keep.reshape(shape), structure=np.ones((3, 3, 3), bool))
+    if n == 0:
+        return np.zeros(keep.shape, bool)
+    sizes = np.bincount(labels.ravel())[1:]
+    return (labels == 1 + int(np.argmax(sizes))).ravel()
+
+
+def _plane_basis(up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    a = np.eye(3)[int(np.argmin(np.abs(up)))]
+    e1 = np.cross(up, a)
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(up, e1)
+
+
+def visual_hull(
+    seq, frame: int = 0, *, voxel_mm: float = 20.0, coarse_factor: int = 5, observe_config=None, masks=None
+) -> Hull:
+    """The visual hull of ``frame``'s silhouettes (all cameras) and the stature, floor, root and facing read
+    from it.
+
+    A coarse grid (``voxel_mm × coarse_factor``) over the cube centred on the rig centre (`rig_centre`) with
+    half-width the median camera distance is carved conservatively (a voxel stays when any part of it may
+    project into every silhouette); the fine grid then covers the largest coarse component's box and keeps
+    voxels whose centre projects inside every silhouette. ``masks`` ((C, H, W), nonzero = person) replace the
+    sequence's silhouettes (`apsojax.observe.silhouettes`).
+    """
+    from .observe import ObserveConfig, silhouettes
+
+    cams = seq.cameras
+    if masks is None:
+        masks = silhouettes(seq, frame, ObserveConfig() if observe_config is None else observe_config)
+    masks = np.asarray(masks) > 0
+    dist = np.stack([cv2.distanceTransform(np.where(m, 0, 255).astype(np.uint8), cv2.DIST_L2, 3) for m in masks])
+    up = np.asarray(seq.up, np.float64)
+    centre = rig_centre(cams)
+    centres = -np.einsum("cji,cj->ci", np.asarray(cams.R, np.float64), np.asarray(cams.t, np.float64))
+    half = float(np.median(np.linalg.norm(centres - centre, axis=1)))
+    coarse = voxel_mm * coarse_factor
+    X, shape = _grid(centre - half, centre + half, coarse)
+    keep = _largest_component(_carve(cams, dist, X, coarse * math.sqrt(3) / 2), shape)
+    if not keep.any():
+        raise ValueError(f"{seq.path}: frame {frame}: the silhouettes have no common volume (visual hull empty)")
+    lo, hi = X[keep].min(0) - coarse, X[keep].max(0) + coarse
+    X, shape = _grid(lo, hi, voxel_mm)
+    keep = _largest_component(_carve(cams, dist, X, 0.0), shape)
+    if keep.sum() < 10:
+        raise ValueError(f"{seq.path}: frame {frame}: the visual hull at {voxel_mm:g} mm voxels is (almost) empty")
+    V = X[keep].astype(np.float64)
+    h = V @ up
+    floor, top = float(h.min() - voxel_mm / 2), float(h.max() + voxel_mm / 2)
+    H = top - floor
+    e1, e2 = _plane_basis(up)
+
+    def slab(a, b):
+        s = V[(h >= floor + a * H) & (h <= floor + b * H)]
+        return s if len(s) >= 3 else V
+
+    hips = slab(WINTER["hip"] - 0.08, WINTER["hip"] + 0.08)
+    root = hips.mean(0)
+    root = root - (root @ up) * up + (floor + WINTER["hip"] * H) * up
+    chest = slab(0.62, 0.80)
+    q = np.stack([chest @ e1, chest @ e2], -1)
+    evals, evecs = np.linalg.eigh(np.cov((q - q.mean(0)).T))
+    axis = evecs[0, 1] * e1 + evecs[1, 1] * e2  # the major axis: the shoulder line
+    facing = np.cross(up, axis)
+    elong = float(math.sqrt(max(evals[1], 1e-9) / max(evals[0], 1e-9)))
+    return Hull(V.astype(np.float32), float(voxel_mm), floor, H, root, facing / np.linalg.norm(facing), elong)
+
+
+# ---------------------------------------------------------------------------------------------- body size
+
+
+def dims_from_height(height_mm: float) -> BodyDims:
+    """Body dimensions of a person of stature ``height_mm`` (sole to top of head).
+
+    Thigh, shank, upper arm and forearm: Winter (2009), Fig. 4.1 (joint-centre distances as fractions of H:
+    0.245, 0.246, 0.186, 0.146). Torso, neck + head and head radius share what remains above the hips in the
+    project's default body's ratios, so that ``BodyDims.height`` is ``height_mm``; widths (hips, clavicles),
+    hand, foot and cone radii are the defaults scaled by ``height_mm / BodyDims().height`` (Winter's hip and
+    shoulder widths are outer breadths, not joint-centre distances).
+    """
+    H = float(height_mm)
+    if not (math.isfinite(H) and 800.0 <= H <= 2500.0):
+        raise ValueError(f"a stature of {H:.0f} mm is not a person's (800..2500 mm); is the visual hull right?")
+    ref = BodyDims()
+    f = H / ref.height
+    L = {k: (v if k == "shoulder_drop" else v * f) for k, v in ref.lengths.items()}
+    L["thigh"] = (WINTER["hip"] - WINTER["knee"]) * H
+    L["shin"] = (WINTER["knee"] - WINTER["ankle"]) * H
+    L["upper_arm"] = WINTER["upper_arm"] * H
+    L["forearm"] = WINTER["forearm"] * H
+    rest = H - 80.0 - L["thigh"] - L["shin"]  # BodyDims.height's 80 mm ankle height
+    parts = ("torso", "neck_head", "head_radius")
+    total = sum(ref.lengths[k] for k in parts)
+    for k in parts:
+        L[k] = rest * ref.lengths[k] / total
+    return BodyDims(L, {k: (a * f, b * f) for k, (a, b) in ref.radii.items()})
+
+
+# ---------------------------------------------------------------------------------------------- search
+
+
+def _heading(facing: np.ndarray, up) -> float:
+    """gamma1 (radians) that turns the model's forward (x) onto the world direction ``facing``."""
+    fm = _up_rotation(np.asarray(up, np.float64)).T @ np.asarray(facing, np.float64)
+    return float(math.atan2(fm[1], fm[0]))
+
+
+def hypotheses(hull: Hull, dims: BodyDims, up, n_headings: int = 4, leg_phases: bool = True):
+    """Start poses: the neutral pose at the hull's root, turned to ``n_headings`` headings evenly spaced from the
+    hull's facing estimate, each with the left leg 20° forward and the right 20° back and (``leg_phases``) the
+    other way round: a greedy leg-by-leg search that starts with the legs together may cross them. Returns their
+    names and (n, 31) poses."""
+    up = np.asarray(up, np.float64)
+    root = hull.root - (hull.root @ up) * up + (hull.floor + 80.0 + dims.lengths["shin"] + dims.lengths["thigh"]) * up
+    g0 = _heading(hull.facing, up)
+    names, poses = [], []
+    for k in range(n_headings):
+        off = 360.0 * k / n_headings
+        g = (g0 + math.radians(off) + math.pi) % (2 * math.pi) - math.pi
+        for sign, legs in ((1.0, "left leg forward"), (-1.0, "right leg forward"))[: 2 if leg_phases else 1]:
+            p = np.zeros(N_DOF, np.float32)
+            p[0:3] = root
+            p[DOF_INDEX["gamma1"]] = g
+            p[DOF_INDEX["beta10"]], p[DOF_INDEX["beta12"]] = np.deg2rad([-20.0 * sign, 20.0 * sign])
+            names.append(f"facing {off:+.0f} deg, {legs}" if leg_phases else f"facing {off:+.0f} deg")
+            poses.append(p)
+    return names, np.stack(poses)
+
+
+# NOTE: the global search's hierarchy. Table 2 searches an upper arm (α³ β³ α⁴ β⁴) before its forearm and scores
+# it without the forearm: from a hanging start with wide boxes the swarm then lays the upper arm over the head,
+# which covers head pixels, and the forearm step can only bend the elbow up there (measured on the example's
+# first frame from the true trunk: both arms overhead, wrists 540-610 mm off). Here each limb is one step that
+# places and scores the whole limb. Boxes are wide (at range_scale 1, A = 2): ±300 mm, ±60° heading (the
+# heading hypotheses are 90° apart), ±90-100° at the shoulders and hips.
+_TRUNK = ("pelvis", "torso", "lclavicle", "rclavicle", "neck", "head", "lupperarm", "rupperarm")
+GLOBAL_STEPS = (
+    Step("position", ("rx", "ry", "rz"), _TRUNK, (300.0, 300.0, 150.0)),
+    Step("orientation", ("alpha1", "beta1", "gamma1"), (), (25.0, 25.0, 60.0)),
+    Step("torso", ("beta2", "gamma2"), (), (35.0, 45.0)),
+    Step("left arm", ("alpha3", "beta3", "alpha4", "beta4", "gamma4", "beta5"), ("llowerarm", "lhand"),
+         (15.0, 15.0, 90.0, 100.0, 60.0, 80.0)),
+    Step("right arm", ("alpha6", "beta6", "alpha7", "beta7", "gamma7", "beta8"), ("rlowerarm", "rhand"),
+         (15.0, 15.0, 90.0, 100.0, 60.0, 80.0)),
+    Step("head", ("alpha9", "beta9", "gamma9"), (), (30.0, 30.0, 50.0)),
+    Step("left leg", ("alpha10", "beta10", "gamma10", "beta11"), ("lupperleg", "llowerleg", "lfoot"),
+         (30.0, 60.0, 40.0, 75.0)),
+    Step("right leg", ("alpha12", "beta12", "gamma12", "beta13"), ("rupperleg", "rlowerleg", "rfoot"),
+         (30.0, 60.0, 40.0, 75.0)),
+)  # fmt: skip
+
+
+# NOTE: the global search's joint limits. With wide boxes the swarm also finds a spurious optimum with an arm
+# straight up and the elbow folded (β⁴ ≈ −180°, β⁵ ≈ −150°): the folded arm hides in the head's silhouette and,
+# at a trunk still slightly off, scores better than the true hanging arm (measured on the example: 0.632 vs
+# 0.646). The global search therefore keeps shoulder flexion within [−120°, 60°] (arms forward up to 30° above
+# horizontal, sideways to 170°): a subject who starts with an arm overhead is not found.
+_GLOBAL_LIMITS_DEG = {"beta4": (-120.0, 60.0), "beta7": (-120.0, 60.0)}
+
+
+def global_limits() -> np.ndarray:
+    """The joint limits of the global search (`body.default_limits` narrowed as the NOTE above says)."""
+    from .body import default_limits
+
+    lim = default_limits()
+    for k, (a, b) in _GLOBAL_LIMITS_DEG.items():
+        lim[DOF_INDEX[k]] = np.deg2rad([a, b])
+    return lim
+
+
+def _searcher(cameras, dims, up, tracking):
+    """A frame program over `GLOBAL_STEPS` for ``dims``, and a function running it."""
+    from .driver import frame_program
+    from .fitness import make_model
+    from .track import Problem, TrackerParams
+
+    body = Body.create(dims, up=up, limits=global_limits())
+    model = make_model(body, tracking.fitness)
+    hier = Hierarchy.build(GLOBAL_STEPS, tracking.scoring)
+
+    def run(obs, states, scale):
+        params = TrackerParams.create(n_steps=hier.n_steps, range_scale=scale)
+        return frame_program(Problem(model, cameras, obs, hier), params, states, tracking)
+
+    return body, hier, run
+
+
+def global_search(
+    cameras: Cameras,
+    obs,
+    dims: BodyDims,
+    starts,
+    *,
+    up=(0.0, 0.0, 1.0),
+    scales=(1.0, 0.5, 0.25),
+    restarts: int = 1,
+    particles: int = 40,
+    tracking=None,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """Search the pose of one frame from each start pose: ``restarts`` trials per start, one pass of
+    `GLOBAL_STEPS` per entry of ``scales`` (their boxes times it, HPSO inertia A = 2), all trials batched in one
+    compiled call per pass (the tracker's frame program, `apsojax.driver.frame_program`).
+
+    Returns the final poses (starts, restarts, 31), their whole-body fitness (starts, restarts) and the number
+    of fitness evaluations.
+    """
+    from .adaptive import TOP_LEVEL
+    from .track import TrackerConfig, TrackState
+
+    tracking = TrackerConfig() if tracking is None else tracking
+    tracking = dataclasses.replace(tracking, method="hpso", n_particles=int(particles))
+    starts = np.asarray(starts, np.float32).reshape(-1, N_DOF)
+    S, R = len(starts), int(restarts)
+    _, hier, run = _searcher(cameras, dims, up, tracking)
+    pose0 = jnp.asarray(np.repeat(starts, R, axis=0))
+    key = jax.random.key(seed)
+    keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(S * R))
+    n = S * R
+    states = TrackState(
+        pose0, pose0, jnp.full((n, hier.n_steps), TOP_LEVEL, jnp.int32), keys, jnp.zeros((n,), jnp.int32)
+    )
+    evals = 0
+    rec = None
+    for s in scales:
+        states, rec = run(obs, states, float(s))
+        evals += int(np.sum(np.asarray(rec.evaluations)))
+    poses = np.asarray(states.pose).reshape(S, R, N_DOF)
+    fit = np.asarray(rec.fitness).reshape(S, R)
+    return poses, fit, evals
+
+
+DEFAULT_CONFIG = InitConfig()
+"""What `initialise` (and so ``apsojax track`` without ground truth) uses when no config is given."""
+
+
+def initialise(
+    seq,
+    frame: int = 0,
+    *,
+    config: InitConfig | None = None,
+    tracking=None,
+    observe_config=None,
+    dims: BodyDims | None = None,
+    keypoints=None,
+    progress=None,
+) -> Initialisation:
+    """The pose and body of ``frame`` of ``seq`` from its images alone (see the module docstring).
+
+    **Arguments:**
+    - `config`: `InitConfig` (voxel size, particles, passes, hypotheses); default `DEFAULT_CONFIG`.
+    - `tracking`: the `TrackerConfig` whose fitness and hierarchy the search uses (default: the default one).
+    - `dims`: a known body (its lengths are kept; its radii are not re-calibrated); default: from the hull.
+    - `keypoints`: an optional folder of OpenPose JSON files per camera (``DIR/<camera>/*.json``) or an array
+      (C, K, 3) of one frame's BODY_25(B) keypoints (x, y, confidence): their triangulation seeds one more
+      hypothesis (`keypoint_seed`).
+    - `progress`: a callable taking one line of text (e.g. ``print``), or None.
+    """
+    from .calibrate import calibrate_radii
+    from .fitness import swarm_fitness
+    from .observe import ObserveConfig, frame_observations
+    from .track import TrackerConfig
+
+    say = progress or (lambda _msg: None)
+    config = DEFAULT_CONFIG if config is None else config
+    tracking = TrackerConfig() if tracking is None else tracking
+    oc = ObserveConfig() if observe_config is None else observe_config
+    obs = frame_observations(seq, frame, oc, tracking.fitness.coverage_points)
+    hull = visual_hull(seq, frame, voxel_mm=config.voxel_mm, coarse_factor=config.coarse_factor, observe_config=oc)
+    given = dims is not None
+    dims = dims_from_height(hull.height_mm) if dims is None else dims
+    say(
+        f"visual hull: {len(hull.voxels)} voxels of {config.voxel_mm:g} mm, height {hull.height_mm:.0f} mm, "
+        f"root ({', '.join(f'{v:.0f}' for v in hull.root)}) mm"
+    )
+    names, starts = hypotheses(hull, dims, seq.up, config.headings, config.leg_phases)
+    if keypoints is not None:
+        seed_pose = keypoint_seed(seq, keypoints, frame, dims)
+        if seed_pose is not None:
+            names.append("keypoints")
+            starts = np.concatenate([starts, seed_pose[None]])
+    common = dict(up=seq.up, particles=config.particles, tracking=tracking)
+    obs1 = jax.tree.map(lambda a: a[None], obs)
+    fcal = dataclasses.replace(tracking.fitness, silhouette="symmetric")
+
+    def calibrated(d, pose):
+        # NOTE: the radii are calibrated after every stage, at its best pose: the height-scaled default radii
+        # are far thinner than a real (or rendered) person, and with them the fitness barely tells poses
+        # apart (example, frame 0: 0.81 at the true pose with the default radii, 0.62 with calibrated ones).
+        if given:
+            return d, None
+        cal = calibrate_radii(d, seq.cameras, obs1, jnp.asarray(pose)[None], up=seq.up, config=fcal)
+        return cal.dims, cal
+
+    # stage 1: every hypothesis, one wide pass; then the radii at the best; stage 2: the best `keep`, the
+    # narrower passes with restarts; the radii again; a last narrow pass from the winner
+    p1, f1, evals = global_search(
+        seq.cameras, obs, dims, starts, scales=config.range_scales[:1], seed=config.seed, **common
+    )
+    order = np.argsort(f1[:, 0])[: config.keep]
+    dims, cal = calibrated(dims, p1[order[0], 0])
+    p2, f2, e2 = global_search(
+        seq.cameras, obs, dims, p1[order, 0], scales=config.range_scales[1:] or config.range_scales[-1:],
+        restarts=config.restarts, seed=config.seed + 1, **common
+    )  # fmt: skip
+    evals += e2
+    fit = np.full(len(starts), np.nan)
+    fit[order] = f2.min(1)
+    hyps = tuple(Hypothesis(n, math.degrees(float(s[DOF_INDEX["gamma1"]])), float(f1[i, 0]), float(fit[i]))
+                 for i, (n, s) in enumerate(zip(names, starts)))  # fmt: skip
+    h, r = np.unravel_index(int(np.argmin(f2)), f2.shape)
+    pose, h = p2[h, r], int(order[h])
+    table = ", ".join(f"{x.name}: {x.first_fitness:.4f} / {x.fitness:.4f}" for x in hyps)
+    say(f"hypotheses (fitness after the first pass / after the search; lower is better): {table}; best: {names[h]}")
+    dims, cal = calibrated(dims, pose) if not given else (dims, None)
+    if config.refine_scales:
+        p3, f3, e3 = global_search(
+            seq.cameras, obs, dims, pose[None], scales=config.refine_scales, restarts=config.restarts,
+            seed=config.seed + 2, **common
+        )  # fmt: skip
+        evals += e3
+        pose = p3[0, int(np.argmin(f3[0]))]
+    from .fitness import make_model
+
+    model = make_model(Body.create(dims, up=seq.up), tracking.fitness)
+    f_final = float(swarm_fitness(model, seq.cameras, obs, jnp.asarray(pose)[None], None, tracking.fitness)[0])
+    return Initialisation(np.asarray(pose, np.float32), dims, f_final, hull, hyps, names[h], evals, cal)
+
+
+# ---------------------------------------------------------------------------------------------- keypoints
+
+# BODY_25 and BODY_25B indices of the joints used here (OpenPose's output/keypoints docs).
+_KP = {
+    "BODY_25": {"neck": 1, "rshoulder": 2, "relbow": 3, "rwrist": 4, "lshoulder": 5, "lelbow": 6, "lwrist": 7,
+                "midhip": 8, "rhip": 9, "rknee": 10, "rankle": 11, "lhip": 12, "lknee": 13, "lankle": 14},
+    "BODY_25B": {"lshoulder": 5, "rshoulder": 6, "lelbow": 7, "relbow": 8, "lwrist": 9, "rwrist": 10,
+                 "lhip": 11, "rhip": 12, "lknee": 13, "rknee": 14, "lankle": 15, "rankle": 16, "neck": 17},
+}  # fmt: skip
+
+
+def read_openpose(folder, cameras, frame: int = 0) -> np.ndarray:
+    """One frame's OpenPose keypoints from ``folder/<camera>/`` (the ``frame``-th JSON file in name order):
+    (C, people, 25, 3) with NaN-padded people (x, y, confidence; confidence 0 where not detected)."""
+    folder = Path(folder)
+    per_cam = []
+    for cam in cameras:
+        d = folder / cam
+        files = sorted(d.glob("*.json")) if d.is_dir() else []
+        if frame >= len(files):
+            raise ValueError(f"{d}: no OpenPose JSON file for frame {frame} ({len(files)} files)")
+        try:
+            people = json.loads(files[frame].read_text())["people"]
+            kps = [np.asarray(p["pose_keypoints_2d"], np.float64).reshape(-1, 3) for p in people]
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            raise ValueError(f"{files[frame]}: not an OpenPose keypoint file ({e})") from e
+        per_cam.append(kps)
+    P = max((len(k) for k in per_cam), default=0)
+    K = max((k.shape[0] for ks in per_cam for k in ks), default=25)
+    out = np.zeros((len(per_cam), max(P, 1), K, 3))
+    for c, ks in enumerate(per_cam):
+        for p, k in enumerate(ks):
+            out[c, p, : len(k)] = k
+    return out
+
+
+def _triangulate(cams: Cameras, uv: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    """DLT of (C, K, 2) pixels seen where ``ok`` (C, K) → (K, 3), NaN with fewer than 2 views."""
+    K_, dist = np.asarray(cams.K, np.float64), np.asarray(cams.dist, np.float64)
+    P = np.concatenate([np.asarray(cams.R, np.float64), np.asarray(cams.t, np.float64)[:, :, None]], 2)
+    xn = np.stack([cv2.undistortPoints(uv[c].reshape(-1, 1, 2), K_[c], dist[c]).reshape(-1, 2) for c in range(len(P))])
+    X = np.full((uv.shape[1], 3), np.nan)
+    for j in range(uv.shape[1]):
+        rows = [
+            r
+            for c in np.flatnonzero(ok[:, j])
+            for r in (xn[c, j, 0] * P[c, 2] - P[c, 0], xn[c, j, 1] * P[c, 2] - P[c, 1])
+        ]
+        if len(rows) >= 4:
+            A = np.stack(rows)
+            v = np.linalg.svd(A / np.linalg.norm(A[:, :3], axis=1, keepdims=True))[2][-1]
+            if abs(v[3]) > 1e-12:
+                X[j] = v[:3] / v[3]
+    return X
+
+
+def keypoint_seed(seq, keypoints, frame: int, dims: BodyDims, min_confidence: float = 0.3):
+    """A start pose from 2D keypoints: per camera the person whose keypoints agree best with the other views
+    (most joints triangulated with small reprojection error), triangulated (DLT), then fitted by IK to the
+    joints it gives (`apsojax.ik.fit_pose`, the missing ones filled from the others). None when fewer than
+    the hips and shoulders are found."""
+    from .ik import fit_pose
+    from .joints import JOINT_NAMES
+
+    kp = read_openpose(keypoints, seq.camera_names, frame) if isinstance(keypoints, (str, Path)) else keypoints
+    kp = np.asarray(kp, np.float64)
+    if kp.ndim == 3:
+        kp = kp[:, None]
+    fmt = "BODY_25B" if kp.shape[2] >= 25 and _looks_25b(kp) else "BODY_25"
+    idx = _KP[fmt]
+    cams = seq.cameras
+    C = kp.shape[0]
+    # choose one person per camera: greedy, the combination whose triangulation reprojects best
+    choice = [0] * C
+    for c in range(C):
+        best, best_score = 0, -np.inf
+        for p in range(kp.shape[1]):
+            trial = choice.copy()
+            trial[c] = p
+            score = _support(cams, kp, trial, idx, min_confidence)
+            if score > best_score:
+                best, best_score = p, score
+        choice[c] = best
+    X = _joints3d(cams, kp, choice, idx, min_confidence)
+    need = ("lhip", "rhip", "lshoulder", "rshoulder")
+    if any(not np.all(np.isfinite(X[n])) for n in need):
+        return None
+    J = {"pelvis": 0.5 * (X["lhip"] + X["rhip"])}
+    J["thorax"] = X["neck"] if np.all(np.isfinite(X.get("neck", np.nan))) else 0.5 * (X["lshoulder"] + X["rshoulder"])
+    up = np.asarray(seq.up, np.float64)
+    J["head"] = J["thorax"] + dims.lengths["neck_head"] * up
+    for n in ("lshoulder", "lelbow", "lwrist", "rshoulder", "relbow", "rwrist", "lhip", "lknee", "lankle", "rhip",
+              "rknee", "rankle"):  # fmt: skip
+        J[n] = X.get(n)
+    # missing limb joints: straight down from the joint above
+    chain = {"lelbow": ("lshoulder", "upper_arm"), "lwrist": ("lelbow", "forearm"),
+             "relbow": ("rshoulder", "upper_arm"), "rwrist": ("relbow", "forearm"), "lknee": ("lhip", "thigh"),
+             "lankle": ("lknee", "shin"), "rknee": ("rhip", "thigh"), "rankle": ("rknee", "shin")}  # fmt: skip
+    for n in ("lelbow", "lwrist", "relbow", "rwrist", "lknee", "lankle", "rknee", "rankle"):
+        if J[n] is None or not np.all(np.isfinite(J[n])):
+            parent, length = chain[n]
+            J[n] = J[parent] - dims.lengths[length] * up
+    joints = np.stack([J[n] for n in JOINT_NAMES]).astype(np.float32)
+    return np.asarray(fit_pose(Body.create(dims, up=seq.up), joints).pose, np.float32)
+
+
+def _looks_25b(kp) -> bool:
+    # BODY_25B has no mid-hip (index 8 is the right elbow): BODY_25's index 8 sits between its hips 9 and 12
+    x = kp[..., :2]
+    c = kp[..., 2] > 0
+    ok = c[..., 8] & c[..., 9] & c[..., 12]
+    if not ok.any():
+        return True
+    mid = 0.5 * (x[..., 9, :] + x[..., 12, :])
+    return bool(np.median(np.linalg.norm(x[..., 8, :] - mid, axis=-1)[ok]) > 0.5 * np.median(
+        np.linalg.norm(x[..., 9, :] - x[..., 12, :], axis=-1)[ok]) + 5.0)  # fmt: skip
+
+
+def _joints3d(cams, kp, choice, idx, min_conf) -> dict:
+    names = list(idx)
+    uv = np.stack([kp[c, choice[c], [idx[n] for n in names], :2] for c in range(len(choice))])
+    ok = np.stack([kp[c, choice[c], [idx[n] for n in names], 2] > min_conf for c in range(len(choice))])
+    X = _triangulate(cams, np.where(ok[..., None], uv, 0.0), ok)
+    return {n: X[i] for i, n in enumerate(names)}
+
+
+def _support(cams, kp, choice, idx, min_conf, tol_px: float = 30.0) -> float:
+    """How many (camera, joint) detections of this choice of people reproject within ``tol_px`` of their
+    triangulation, minus a small penalty for the error."""
+    X = _joints3d(cams, kp, choice, idx, min_conf)
+    names = list(idx)
+    P = np.stack([X[n] for n in names])
+    good = np.isfinite(P).all(1)
+    if not good.any():
+        return 0.0
+    uv, valid = (np.asarray(a) for a in project(cams, jnp.asarray(np.where(good[:, None], P, 0.0), jnp.float32)))
+    score = 0.0
+    for c in range(len(choice)):
+        det = kp[c, choice[c], [idx[n] for n in names]]
+        seen = (det[:, 2] > min_conf) & good & valid[c]
+        err = np.linalg.norm(uv[c] - det[:, :2], axis=1)
+        score += float(np.sum(seen & (err < tol_px))) - 1e-3 * float(np.sum(np.where(seen, np.minimum(err, 100.0), 0)))
+    return score

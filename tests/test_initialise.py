@@ -1,0 +1,132 @@
+"""Self-initialisation from the images (`apsojax.initialise`): visual hull, body from height, global search, CLI."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import yaml
+
+import apsojax.initialise  # noqa: F401 (the module; `apsojax.initialise` the attribute is the function)
+from apsojax.body import DOF_INDEX, Body, BodyDims, joint_positions, segment_axes
+from apsojax.cli import main
+from apsojax.render import render_silhouettes, ring_cameras
+
+init = __import__("sys").modules["apsojax.initialise"]
+
+SMALL = init.InitConfig(particles=12, range_scales=(1.0, 0.5), restarts=1, headings=2, leg_phases=False, keep=1)
+
+
+def _pose(root, heading_deg):
+    p = np.zeros(31, np.float32)
+    p[0:3] = root
+    p[DOF_INDEX["gamma1"]] = np.deg2rad(heading_deg)
+    p[DOF_INDEX["alpha4"]] = np.deg2rad(20.0)  # arms a little out
+    p[DOF_INDEX["alpha7"]] = np.deg2rad(-20.0)
+    p[DOF_INDEX["beta10"]], p[DOF_INDEX["beta12"]] = np.deg2rad([-15.0, 15.0])
+    return p
+
+
+@pytest.fixture(scope="module")
+def scene():
+    """The height-from-proportions body of a 1.75 m person in a known pose, in 4 ring cameras (240 x 180)."""
+    dims = init.dims_from_height(1750.0)
+    body = Body.create(dims)
+    pose = _pose((150.0, -80.0, 0.0), 30.0)
+    lo = np.asarray(segment_axes(body, pose)[0])[:, 2].min()
+    pose[2] = -lo + 120.0  # feet on the floor z = 0 (roughly)
+    cams = ring_cameras(4, radius=3500.0, height=1500.0, target=(0.0, 0.0, 900.0), image_size=(240, 180), f=220.0)
+    masks = render_silhouettes(body, cams, pose, supersample=2)
+    seq = SimpleNamespace(cameras=cams, up=np.array([0.0, 0.0, 1.0]), path="scene")
+    return SimpleNamespace(dims=dims, body=body, pose=pose, cams=cams, masks=masks, seq=seq)
+
+
+def test_dims_from_height_is_that_tall():
+    for h in (1500.0, 1750.0, 1900.0):
+        d = init.dims_from_height(h)
+        assert d.height == pytest.approx(h, rel=1e-6)
+        assert d.lengths["thigh"] == pytest.approx(0.245 * h)  # Winter's fraction
+    with pytest.raises(ValueError, match="stature"):
+        init.dims_from_height(300.0)
+
+
+def test_visual_hull_height_root_and_facing(scene):
+    hull = init.visual_hull(scene.seq, masks=scene.masks, voxel_mm=20.0)
+    # the true extent along up of the rendered cones: axis ends ± radius
+    a, b = (np.asarray(x) for x in segment_axes(scene.body, scene.pose))
+    r = np.asarray(scene.body.seg_radii)
+    top, bottom = max(a[:, 2].max(), b[:, 2].max()), min((a[:, 2] - r[:, 0]).min(), (b[:, 2] - r[:, 1]).min())
+    true_h = top - bottom
+    assert abs(hull.height_mm - true_h) < 0.04 * true_h, (hull.height_mm, true_h)
+    pelvis = np.asarray(joint_positions(scene.body, scene.pose))[0]
+    assert np.linalg.norm(hull.root[:2] - pelvis[:2]) < 40.0
+    assert abs(hull.root[2] - pelvis[2]) < 80.0
+    # the facing (up to sign) is the model's forward turned by the heading
+    fwd = np.array([np.cos(np.deg2rad(30.0)), np.sin(np.deg2rad(30.0)), 0.0])
+    assert abs(hull.facing @ fwd) > 0.9
+
+
+def test_visual_hull_rejects_disjoint_silhouettes(scene):
+    masks = np.zeros_like(scene.masks)
+    masks[:, :10, :10] = 255  # a corner blob in every view: no common volume
+    with pytest.raises(ValueError, match="visual hull"):
+        init.visual_hull(scene.seq, masks=masks)
+
+
+def test_hypotheses_cover_both_facings(scene):
+    hull = init.visual_hull(scene.seq, masks=scene.masks)
+    names, poses = init.hypotheses(hull, scene.dims, scene.seq.up, 4, leg_phases=True)
+    assert len(names) == len(poses) == 8 and len(set(names)) == 8
+    g = np.rad2deg(poses[:, DOF_INDEX["gamma1"]])
+    d = np.abs((g[::2, None] - g[None, ::2] + 180.0) % 360.0 - 180.0)
+    assert np.allclose(np.sort(d[0]), [0.0, 90.0, 90.0, 180.0], atol=1e-3)
+    lim = init.global_limits()
+    assert np.all(poses >= lim[:, 0]) and np.all(poses <= lim[:, 1])
+
+
+def test_self_initialised_first_frame_of_the_example(example_seq):
+    """The bundled example's first frame, its ground truth hidden from the search: mean joint error < 40 mm."""
+    res = init.initialise(example_seq, 0, config=SMALL)
+    assert res.evaluations > 0 and np.isfinite(res.fitness)
+    assert res.dims.height == pytest.approx(res.hull.height_mm, rel=0.01)
+    joints = np.asarray(joint_positions(Body.create(res.dims), res.pose))
+    err = np.linalg.norm(joints - np.asarray(example_seq.ground_truth[0]), axis=1).mean()
+    assert err < 40.0, err
+    info = res.info()
+    json.dumps(info)
+    assert info["chosen"] == res.chosen and info["evaluations"] == res.evaluations
+
+
+def test_cli_track_without_ground_truth_self_initialises(example_path, tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(init, "DEFAULT_CONFIG", SMALL)
+    seq = tmp_path / "walk2"
+    meta = yaml.safe_load((example_path / "sequence.yaml").read_text())
+    meta["frames"] = 2
+    seq.mkdir()
+    (seq / "sequence.yaml").write_text(yaml.safe_dump(meta))
+    shutil.copy(example_path / "calibration.yaml", seq / "calibration.yaml")
+    shutil.copytree(example_path / "backgrounds", seq / "backgrounds")
+    for cam in meta["cameras"]:
+        (seq / "images" / cam).mkdir(parents=True)
+        for f in range(2):
+            shutil.copy(example_path / "images" / cam / f"{f:06d}.png", seq / "images" / cam / f"{f:06d}.png")
+    (tmp_path / "tiny.yaml").write_text("tracker: {n_particles: 4, method: hpso}\n")
+    out = tmp_path / "run"
+    rc = main(["track", str(seq), "--out", str(out), "--trials", "1", "--config", str(tmp_path / "tiny.yaml")])
+    text = capsys.readouterr().out
+    assert rc == 0, text
+    assert "Self-initialised frame 0" in text and "hull height" in text
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["initialisation"]["chosen"] in {h["name"] for h in summary["initialisation"]["hypotheses"]}
+    assert "self-initialised" in summary["initial_pose"]
+    assert np.load(out / "initial_pose.npy").shape == (31,)
+    BodyDims.from_yaml(out / "body.yaml")
+    # --keypoints is refused where it would not be used, and a missing folder is named
+    line = main(["track", str(example_path), "--out", str(tmp_path / "o2"), "--keypoints", str(tmp_path)])
+    assert line != 0 and "--keypoints" in capsys.readouterr().err
+    rc = main(["track", str(seq), "--out", str(tmp_path / "o3"), "--keypoints", str(tmp_path / "nope")])
+    assert rc != 0 and "nope" in capsys.readouterr().err
+    assert not (tmp_path / "o3" / "summary.json").exists()
