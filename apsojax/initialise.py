@@ -368,9 +368,15 @@ GLOBAL_STEPS = (
 # NOTE: the global search's joint limits. With wide boxes the swarm also finds a spurious optimum with an arm
 # straight up and the elbow folded (β⁴ ≈ −180°, β⁵ ≈ −150°): the folded arm hides in the head's silhouette and,
 # at a trunk still slightly off, scores better than the true hanging arm (measured on the example: 0.632 vs
-# 0.646). The global search therefore keeps shoulder flexion within [−120°, 60°] (arms forward up to 30° above
-# horizontal, sideways to 170°): a subject who starts with an arm overhead is not found.
-_GLOBAL_LIMITS_DEG = {"beta4": (-120.0, 60.0), "beta7": (-120.0, 60.0)}
+# 0.646); with flexion limited the right arm went overhead sideways instead (α⁷ towards −170°). The global search
+# therefore keeps shoulder flexion within [−120°, 60°] and abduction within 120° (arms forward or sideways up to
+# 30° above horizontal): a subject who starts with an arm overhead is not found.
+_GLOBAL_LIMITS_DEG = {
+    "beta4": (-120.0, 60.0),
+    "beta7": (-120.0, 60.0),
+    "alpha4": (-30.0, 120.0),
+    "alpha7": (-120.0, 30.0),
+}
 
 
 def global_limits() -> np.ndarray:

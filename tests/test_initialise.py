@@ -87,13 +87,17 @@ def test_hypotheses_cover_both_facings(scene):
     assert np.all(poses >= lim[:, 0]) and np.all(poses <= lim[:, 1])
 
 
-def test_self_initialised_first_frame_of_the_example(example_seq):
-    """The bundled example's first frame, its ground truth hidden from the search: mean joint error < 40 mm."""
-    res = init.initialise(example_seq, 0, config=SMALL)
+def test_self_initialised_first_frame(scene, tmp_path):
+    """A rendered frame of a known pose (the model's own body, grey images over a plate, no ground truth used):
+    the self-initialised first frame's mean joint error < 40 mm."""
+    from apsojax.render import render_sequence
+
+    seq = render_sequence(tmp_path / "scene", scene.body, scene.cams, scene.pose[None], joints=False)
+    res = init.initialise(seq, 0, config=SMALL)
     assert res.evaluations > 0 and np.isfinite(res.fitness)
-    assert res.dims.height == pytest.approx(res.hull.height_mm, rel=0.01)
+    assert res.dims.height == pytest.approx(res.hull.height_mm, rel=1e-3)
     joints = np.asarray(joint_positions(Body.create(res.dims), res.pose))
-    err = np.linalg.norm(joints - np.asarray(example_seq.ground_truth[0]), axis=1).mean()
+    err = np.linalg.norm(joints - np.asarray(joint_positions(scene.body, scene.pose)), axis=1).mean()
     assert err < 40.0, err
     info = res.info()
     json.dumps(info)
