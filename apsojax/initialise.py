@@ -11,13 +11,14 @@ without ``--init-pose`` this module finds one:
 2. **Body lengths from the stature** (`dims_from_height`): long-bone lengths as fractions of height from
    Winter, *Biomechanics and Motor Control of Human Movement* (4th ed. 2009), Fig. 4.1 (after Drillis &
    Contini 1966); the rest of the project's default body scaled by height.
-3. **Global search** of the pose (`global_search`): for each heading hypothesis (the shoulder line's two
-   normals, and the two turns a quarter away, in case the cross-section is round or the arms point forward),
-   the tracker's own frame program (Table 2's 12 HPSO steps, §5) with more particles and wide boxes, run as a
-   few passes of shrinking range, every hypothesis and restart a trial of one batched call; the pose of best
-   whole-body fitness wins.
-4. **Radius calibration** at that pose (`apsojax.calibrate.resolve_body`), then one more narrow pass with the
-   calibrated body.
+3. **Global search** of the pose (`global_search`): for each hypothesis (the shoulder line's two normals and the
+   two turns a quarter away, in case the cross-section is round or the arms point forward; each with the left
+   or the right leg forward), the tracker's own frame program (`apsojax.driver.frame_program`, HPSO with
+   inertia 2, §5) over `GLOBAL_STEPS` (each limb one step) with more particles and wide boxes, run as passes of
+   shrinking range, every hypothesis and restart a trial of one batched call; the pose of best whole-body
+   fitness wins.
+4. **Radius calibration** (`apsojax.calibrate.calibrate_radii`) after the first pass and at the winner, then
+   one more narrow pass with the calibrated body.
 
 Optionally `keypoint_seed` triangulates 2D keypoints the user already has (OpenPose JSON per camera) into a
 root, heading and arm/leg directions for an extra hypothesis; never required, no model is run.
@@ -74,8 +75,8 @@ class InitConfig:
     **Arguments:**
     - `voxel_mm`: the fine voxel size of the visual hull (the coarse pass uses `coarse_factor` times it).
     - `particles`: swarm size of each HPSO step in the global search (the tracker's: 10).
-    - `range_scales`: one pass of the 12 steps per entry, each step's box ``half_range × scale``
-      (`hierarchy.TABLE2`), each pass starting where the previous one ended.
+    - `range_scales`: one pass of `GLOBAL_STEPS` per entry, each step's box ``half_range × scale``, each pass
+      starting where the previous one ended (the first over every hypothesis, the others over the `keep` best).
     - `restarts`: independent searches of each kept hypothesis in the narrower passes.
     - `headings`: heading hypotheses, evenly spaced from the hull's facing estimate (4: front, back and the
       two sides; 2: front/back only), each with the left or (`leg_phases`) the right leg forward.
@@ -655,15 +656,15 @@ def keypoint_seed(seq, keypoints, frame: int, dims: BodyDims, min_confidence: fl
 
 
 def _looks_25b(kp) -> bool:
-    # BODY_25B has no mid-hip (index 8 is the right elbow): BODY_25's index 8 sits between its hips 9 and 12
-    x = kp[..., :2]
-    c = kp[..., 2] > 0
+    """Whether keypoints (C, P, K, 3) are BODY_25B rather than BODY_25: BODY_25's index 8 is the mid-hip, halfway
+    between its hips 9 and 12; in BODY_25B those are the right elbow, left wrist and right hip."""
+    x, c = kp[..., :2], kp[..., 2] > 0
     ok = c[..., 8] & c[..., 9] & c[..., 12]
     if not ok.any():
         return True
-    mid = 0.5 * (x[..., 9, :] + x[..., 12, :])
-    return bool(np.median(np.linalg.norm(x[..., 8, :] - mid, axis=-1)[ok]) > 0.5 * np.median(
-        np.linalg.norm(x[..., 9, :] - x[..., 12, :], axis=-1)[ok]) + 5.0)  # fmt: skip
+    mid = np.linalg.norm(x[..., 8, :] - 0.5 * (x[..., 9, :] + x[..., 12, :]), axis=-1)
+    near = mid < 0.25 * np.linalg.norm(x[..., 9, :] - x[..., 12, :], axis=-1) + 3.0
+    return bool(np.mean(near[ok]) < 0.25)
 
 
 def _joints3d(cams, kp, choice, idx, min_conf) -> dict:

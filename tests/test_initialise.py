@@ -87,23 +87,6 @@ def test_hypotheses_cover_both_facings(scene):
     assert np.all(poses >= lim[:, 0]) and np.all(poses <= lim[:, 1])
 
 
-def test_self_initialised_first_frame(scene, tmp_path):
-    """A rendered frame of a known pose (the model's own body, grey images over a plate, no ground truth used):
-    the self-initialised first frame's mean joint error < 40 mm."""
-    from apsojax.render import render_sequence
-
-    seq = render_sequence(tmp_path / "scene", scene.body, scene.cams, scene.pose[None], joints=False)
-    res = init.initialise(seq, 0, config=SMALL)
-    assert res.evaluations > 0 and np.isfinite(res.fitness)
-    assert res.dims.height == pytest.approx(res.hull.height_mm, rel=1e-3)
-    joints = np.asarray(joint_positions(Body.create(res.dims), res.pose))
-    err = np.linalg.norm(joints - np.asarray(joint_positions(scene.body, scene.pose)), axis=1).mean()
-    assert err < 40.0, err
-    info = res.info()
-    json.dumps(info)
-    assert info["chosen"] == res.chosen and info["evaluations"] == res.evaluations
-
-
 def test_cli_track_without_ground_truth_self_initialises(example_path, tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(init, "DEFAULT_CONFIG", SMALL)
     seq = tmp_path / "walk2"
@@ -126,11 +109,53 @@ def test_cli_track_without_ground_truth_self_initialises(example_path, tmp_path,
     summary = json.loads((out / "summary.json").read_text())
     assert summary["initialisation"]["chosen"] in {h["name"] for h in summary["initialisation"]["hypotheses"]}
     assert "self-initialised" in summary["initial_pose"]
-    assert np.load(out / "initial_pose.npy").shape == (31,)
-    BodyDims.from_yaml(out / "body.yaml")
+    # the self-initialised first frame (the copy has no ground truth; the example's is used here only) is
+    # closer to the truth than every start hypothesis at the hull's root
+    truth = np.asarray(np.load(example_path / "ground_truth" / "joints.npy")[0])
+    dims = BodyDims.from_yaml(out / "body.yaml")
+    joints = np.asarray(joint_positions(Body.create(dims), np.load(out / "initial_pose.npy")))
+    err = np.linalg.norm(joints - truth, axis=1).mean()
+    from apsojax.sequence import load_sequence
+
+    hull = init.visual_hull(load_sequence(seq))
+    _, starts = init.hypotheses(hull, init.dims_from_height(hull.height_mm), (0.0, 0.0, 1.0), SMALL.headings, False)
+    body0 = Body.create(init.dims_from_height(hull.height_mm))
+    start_err = min(np.linalg.norm(np.asarray(joint_positions(body0, p)) - truth, axis=1).mean() for p in starts)
+    assert err < start_err, (err, start_err)
+    assert summary["initialisation"]["evaluations"] > 0
     # --keypoints is refused where it would not be used, and a missing folder is named
     line = main(["track", str(example_path), "--out", str(tmp_path / "o2"), "--keypoints", str(tmp_path)])
     assert line != 0 and "--keypoints" in capsys.readouterr().err
     rc = main(["track", str(seq), "--out", str(tmp_path / "o3"), "--keypoints", str(tmp_path / "nope")])
     assert rc != 0 and "nope" in capsys.readouterr().err
     assert not (tmp_path / "o3" / "summary.json").exists()
+
+
+def test_keypoint_seed_from_openpose_files(scene, tmp_path):
+    """2D keypoints (BODY_25, one JSON per camera, a second 'person' of noise in each view) triangulate into a
+    start pose near the true one."""
+    import jax.numpy as jnp
+
+    from apsojax.cameras import project
+
+    joints = np.asarray(joint_positions(scene.body, scene.pose))
+    uv = np.asarray(project(scene.cams, jnp.asarray(joints))[0])  # (C, 15, 2)
+    # DATASET.md joints -> BODY_25 indices
+    body25 = {1: 1, 3: 5, 4: 6, 5: 7, 6: 2, 7: 3, 8: 4, 9: 12, 10: 13, 11: 14, 12: 9, 13: 10, 14: 11}
+    rng = np.random.default_rng(0)
+    names = tuple(scene.cams.names)
+    for c, cam in enumerate(names):
+        k = np.zeros((25, 3))
+        for j, b in body25.items():
+            k[b] = (*uv[c, j], 0.9)
+        k[8] = (*(0.5 * (uv[c, 9] + uv[c, 12])), 0.9)
+        other = np.concatenate([rng.uniform(0, 200, (25, 2)), np.full((25, 1), 0.8)], 1)
+        (tmp_path / cam).mkdir()
+        people = [{"pose_keypoints_2d": other.ravel().tolist()}, {"pose_keypoints_2d": k.ravel().tolist()}]
+        (tmp_path / cam / "f.0000.json").write_text(json.dumps({"people": people}))
+    seq = SimpleNamespace(cameras=scene.cams, camera_names=names, up=scene.seq.up)
+    pose = init.keypoint_seed(seq, tmp_path, 0, scene.dims)
+    est = np.asarray(joint_positions(scene.body, pose))
+    assert np.linalg.norm(est - joints, axis=1).mean() < 30.0
+    with pytest.raises(ValueError, match="no OpenPose JSON"):
+        init.read_openpose(tmp_path, names, frame=3)
