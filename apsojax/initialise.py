@@ -181,9 +181,10 @@ def _project_chunk(cams: Cameras, X):
 _CHUNK = 1 << 16
 
 
-def _carve(cams: Cameras, dist: np.ndarray, X: np.ndarray, reach_mm: float) -> np.ndarray:
+def _carve(cams: Cameras, dist: np.ndarray, X: np.ndarray, reach_mm: float, misses: int = 0) -> np.ndarray:
     """Voxels (centres ``X``) kept by every camera: their projection lies within ``reach_mm``'s projection
-    of the silhouette (``dist``: per camera, pixels to the nearest silhouette pixel); outside an image: carved.
+    of the silhouette (``dist``: per camera, pixels to the nearest silhouette pixel) in all cameras but at most
+    ``misses``; outside an image: carved.
     Projection with the cameras' distortion (`apsojax.cameras.project`), in fixed-size chunks (one compile)."""
     C, H, W = dist.shape
     fx = np.asarray(cams.K, np.float64)[:, 0, 0]
@@ -199,8 +200,16 @@ def _carve(cams: Cameras, dist: np.ndarray, X: np.ndarray, reach_mm: float) -> n
         ui, vi = np.where(inside, u, 0).astype(np.intp), np.where(inside, v, 0).astype(np.intp)
         d = dist[np.arange(C)[:, None], vi, ui]
         r = fx[:, None] * reach_mm / np.maximum(depth, 1.0) + 0.5
-        keep[s : s + len(x)] = np.all(inside & (d <= r), axis=0)
+        keep[s : s + len(x)] = np.all(inside, axis=0) & (np.sum(d > r, axis=0) <= misses)
     return keep
+
+
+def _filled(mask: np.ndarray) -> np.ndarray:
+    """A binary mask with its holes (background not connected to the image border) filled."""
+    pad = np.pad(mask.astype(np.uint8), 1)
+    flood = pad.copy()
+    cv2.floodFill(flood, None, (0, 0), 1)
+    return (pad | (1 - flood))[1:-1, 1:-1] > 0
 
 
 def _grid(lo: np.ndarray, hi: np.ndarray, step: float) -> tuple[np.ndarray, tuple[int, int, int]]:
@@ -228,7 +237,14 @@ def _plane_basis(up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def visual_hull(
-    seq, frame: int = 0, *, voxel_mm: float = 20.0, coarse_factor: int = 5, observe_config=None, masks=None
+    seq,
+    frame: int = 0,
+    *,
+    voxel_mm: float = 20.0,
+    coarse_factor: int = 5,
+    observe_config=None,
+    masks=None,
+    misses: int | None = None,
 ) -> Hull:
     """The visual hull of ``frame``'s silhouettes (all cameras) and the stature, floor, root and facing read
     from it.
@@ -237,7 +253,8 @@ def visual_hull(
     half-width the median camera distance is carved conservatively (a voxel stays when any part of it may
     project into every silhouette); the fine grid then covers the largest coarse component's box and keeps
     voxels whose centre projects inside every silhouette. ``masks`` ((C, H, W), nonzero = person) replace the
-    sequence's silhouettes (`apsojax.observe.silhouettes`).
+    sequence's silhouettes (`apsojax.observe.silhouettes`). ``misses``: how many cameras may see a kept voxel
+    outside their silhouette (default: 1 with 4 or more cameras, else 0; see the NOTE in the code).
     """
     from .observe import ObserveConfig, silhouettes
 
@@ -245,6 +262,17 @@ def visual_hull(
     if masks is None:
         masks = silhouettes(seq, frame, ObserveConfig() if observe_config is None else observe_config)
     masks = np.asarray(masks) > 0
+    # NOTE: real silhouettes (median plates, clothes like the background) are full of holes and cracks, and one
+    # hole in one view carves a hole through the hull (the Pose2Sim demo: its strict hull fell apart into
+    # pieces of 0.4 m). For the hull only (not the fitness) each mask is closed with a disc of 2% of the image
+    # height and its holes filled.
+    k = max(3, int(round(0.02 * masks.shape[1])) | 1)
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
+    masks = np.stack([_filled(cv2.morphologyEx(m.astype(np.uint8), cv2.MORPH_CLOSE, disc)) for m in masks])
+    # NOTE: and a voxel may fall outside one silhouette when 4+ cameras see it (a k-of-n hull): on the demo the
+    # dark shorts stay in the median plate in several views, and the strict hull lost everything below them
+    # (height 0.96 m; 1.75 m with one miss allowed; the example's height is the same either way).
+    misses = (1 if len(masks) >= 4 else 0) if misses is None else int(misses)
     dist = np.stack([cv2.distanceTransform(np.where(m, 0, 255).astype(np.uint8), cv2.DIST_L2, 3) for m in masks])
     up = np.asarray(seq.up, np.float64)
     centre = rig_centre(cams)
@@ -252,15 +280,23 @@ def visual_hull(
     half = float(np.median(np.linalg.norm(centres - centre, axis=1)))
     coarse = voxel_mm * coarse_factor
     X, shape = _grid(centre - half, centre + half, coarse)
-    keep = _largest_component(_carve(cams, dist, X, coarse * math.sqrt(3) / 2), shape)
+    keep = _largest_component(_carve(cams, dist, X, coarse * math.sqrt(3) / 2, misses), shape)
     if not keep.any():
         raise ValueError(f"{seq.path}: frame {frame}: the silhouettes have no common volume (visual hull empty)")
     lo, hi = X[keep].min(0) - coarse, X[keep].max(0) + coarse
     X, shape = _grid(lo, hi, voxel_mm)
-    keep = _largest_component(_carve(cams, dist, X, 0.0), shape)
-    if keep.sum() < 10:
+    # the strict hull (no misses) where it is whole (>= 90% of the k-of-n hull's height): tighter, so its
+    # cross-sections give a better root and facing (the example's chest section: elongation 1.16 strict, 1.09
+    # with one miss, whose facing was 50° off)
+    V = None
+    for m in sorted({0, misses}):
+        keep = _largest_component(_carve(cams, dist, X, 0.0, m), shape)
+        if keep.sum() >= 10:
+            W = X[keep].astype(np.float64)
+            if V is None or np.ptp(W @ up) > 1.0 / 0.9 * np.ptp(V @ up):
+                V = W
+    if V is None:
         raise ValueError(f"{seq.path}: frame {frame}: the visual hull at {voxel_mm:g} mm voxels is (almost) empty")
-    V = X[keep].astype(np.float64)
     h = V @ up
     floor, top = float(h.min() - voxel_mm / 2), float(h.max() + voxel_mm / 2)
     H = top - floor
