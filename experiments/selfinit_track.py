@@ -1,4 +1,5 @@
-"""`python experiments/selfinit_track.py SEQ N`: self-init frame 0 of a sequence with ground truth (hidden from the search), then HPSO-track N frames from it
+"""`python experiments/selfinit_track.py SEQ N`: self-init frame 0 of a sequence with ground truth (hidden from
+the search), then HPSO-track N frames from it
 and from the ground truth's IK (1 trial, seed 0); mean joint errors."""
 
 import json
