@@ -657,10 +657,10 @@ def keypoint_seed(seq, keypoints, frame: int, dims: BodyDims, min_confidence: fl
     idx = _KP[fmt]
     cams = seq.cameras
     C = kp.shape[0]
-    # choose one person per camera: greedy, the combination whose triangulation reprojects best
+    # choose one person per camera: coordinate ascent on how many detections the triangulation explains
     choice = [0] * C
-    for c in range(C):
-        best, best_score = 0, -np.inf
+    for c in list(range(C)) * 2:  # two sweeps: the first sweep's early cameras chose among the others' defaults
+        best, best_score = choice[c], -np.inf
         for p in range(kp.shape[1]):
             trial = choice.copy()
             trial[c] = p
