@@ -1,7 +1,8 @@
 """Self-initialisation of the Pose2Sim demo's frame 0 against its reference TRC (first row = video frame 0).
 
 `python experiments/selfinit_demo.py SEQ [KEYPOINTS_DIR]` with SEQ from `apsojax import` (README, Real captures).
-The TRC is Y up, the calibration's world Z up: world = (z, x, y), a cyclic permutation (checked: the pelvis lands on the hull). Head is the TRC's top of head."""
+The TRC is Y up, the calibration's world Z up: world = (z, x, y), a cyclic permutation (checked: the pelvis
+lands on the hull). Head is the TRC's top of head."""
 
 import json
 import sys
@@ -21,7 +22,7 @@ def read_trc(path):
 
 names, X = read_trc("/work/shared/data/pose2sim_demo/reference/S00_P00_T01_BalancingTrial_0-100.trc")
 P = {n: X[0, i] * 1000.0 for i, n in enumerate(names)}
-# TRC is Y up; the calibration world (Calib_scene.toml) is Z up: world = (z, x, y), a cyclic permutation (checked: the pelvis lands on the hull)
+# TRC is Y up; the calibration world (Calib_scene.toml) is Z up: world = (z, x, y)
 ref = {k: np.array([v[2], v[0], v[1]]) for k, v in P.items()}
 J = {
     "pelvis": 0.5 * (ref["LHip"] + ref["RHip"]),
