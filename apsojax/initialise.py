@@ -434,7 +434,10 @@ def _searcher(cameras, dims, up, tracking):
 
     body = Body.create(dims, up=up, limits=global_limits())
     model = make_model(body, tracking.fitness)
-    hier = Hierarchy.build(GLOBAL_STEPS, tracking.scoring)
+    # NOTE: every step of the global search scores the whole body (the paper's scoring), whatever the tracker's:
+    # with "placed" scoring a limb step ignores the limbs not yet placed and, from a start far off, the arms
+    # ended wrong (example, frame 0: 130.7 mm mean error "placed", 53.6 mm "whole", same 351,378 evaluations)
+    hier = Hierarchy.build(GLOBAL_STEPS, "whole")
 
     def run(obs, states, scale):
         params = TrackerParams.create(n_steps=hier.n_steps, range_scale=scale)
