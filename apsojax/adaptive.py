@@ -5,9 +5,30 @@ estimate: q ≥ τ1 → w0, τ0 ≤ q < τ1 → w1, q < τ0 → w2 (w0 < w1 < w2
 inertia used was not w2, the step is searched again from the next higher inertia. The state is an inertia
 *level* 0/1/2 per step, so the machine is a few integer `jnp.where`s that `lax` control flow can carry.
 
-Here: the state machine (`next_level`, `should_repeat`), the repeat loop (`search_with_repeats`), the
-thresholds (`Thresholds`: derive from qualities, save, load; `derive_thresholds` from a sequence's ground truth
-via `step_qualities`) and the bundled defaults.
+Here: the state machine (`next_level`, `should_repeat`), the repeat loop (`search_with_repeats`), the two
+threshold rules and the running statistics the online rule (and the tracker's lost-track test) keeps.
+
+**Two rules for τ0/τ1.**
+
+- ``"fixed"`` (§6.2, the paper's): per step, the range [min, max] of the qualities at a sequence's ground-truth
+  poses split into three equal bands (`Thresholds`: derive from qualities, save, load; `derive_thresholds`
+  via `step_qualities`; the bundled ones from the example walk). These are *absolute* quality levels, and the
+  paper itself calls them "by no means the final solution" (§6.2): the quality a good estimate reaches shifts
+  with the clutter, the body model, the rig and the motion, so thresholds from one walk fire (or fail to) for
+  the wrong reasons on another sequence (issue 9: 1.04–1.37× HPSO's evaluations, the punch in clutter lost).
+- ``"online"`` (the default; ours): per step, τ1 = m − k1·d and τ0 = m − k0·d, with m and d a running mean and
+  mean absolute deviation of *this run's own* final qualities of that step (`RunningStats`,
+  `running_update`, `online_thresholds`). A quality typical of the run is "good" (next frame at w0, §6.1's
+  small search region); one clearly below what this run usually reaches is "average" or "bad" and is
+  searched again (§6.1's repeats). Nothing needs ground truth or calibration, and a constant offset or scale of
+  the quality (another clutter, body or rig) moves m and d with it, so the decisions transfer.
+
+# NOTE: the statistics are exponentially weighted (weight `rate` on each new frame, ~1/rate frames of
+# memory), and a new quality enters them clipped to m ± clip·d (a Huber-style update), so one lost frame moves
+# them by at most rate·clip·d while a lasting change of the quality level is followed within ~1/rate frames.
+# d has a floor (`floor`) so that a very steady stream does not turn float noise into repeats. The first
+# frame has no statistics: τ0 = τ1 = −inf (no repeat, the next frame at w0, as APSO starts); its qualities
+# seed m, with d at its prior (`prior`).
 """
 
 from __future__ import annotations
@@ -113,6 +134,56 @@ def default_thresholds(silhouette: str = "symmetric", scoring: str = "placed") -
             "derive them with `apsojax thresholds SEQ` and pass them explicitly"
         )
     return Thresholds.from_yaml(path)
+
+
+# ----------------------------------------------------------------------------------- the online rule
+
+
+class OnlineParams(eqx.Module):
+    """Coefficients of the running statistics and of the online rule (arrays: no recompilation)."""
+
+    rate: Float[Array, ""]  # weight of a new frame in the running statistics
+    k1: Float[Array, ""]  # τ1 = mean − k1 × deviation
+    k0: Float[Array, ""]  # τ0 = mean − k0 × deviation (k0 ≥ k1)
+    floor: Float[Array, ""]  # least deviation (quality units)
+    prior: Float[Array, ""]  # deviation before any frame has been seen
+    clip: Float[Array, ""]  # a new value enters the statistics clipped to mean ± clip × deviation
+
+    @classmethod
+    def create(cls, rate=0.2, k1=2.0, k0=4.0, floor=0.002, prior=0.01, clip=3.0) -> "OnlineParams":
+        if not (0 < rate <= 1 and 0 <= k1 <= k0 and floor > 0 and prior > 0 and clip > 0):
+            raise ValueError(
+                f"online rule: need 0 < rate <= 1, 0 <= k1 <= k0, floor, prior and clip > 0; got rate={rate}, "
+                f"k1={k1}, k0={k0}, floor={floor}, prior={prior}, clip={clip}"
+            )
+        f = jnp.float32
+        return cls(f(rate), f(k1), f(k0), f(floor), f(prior), f(clip))
+
+
+class RunningStats(NamedTuple):
+    """An exponentially weighted mean and mean absolute deviation (any shape, e.g. one per step)."""
+
+    mean: Float[Array, "..."]
+    dev: Float[Array, "..."]
+
+
+def running_update(stats: RunningStats, x, seen, p: OnlineParams) -> RunningStats:
+    """Fold one frame's values ``x`` in; ``seen`` False (no frame yet) seeds the mean with ``x`` and the deviation
+    with the prior (the statistics before are unused)."""
+    d = jnp.maximum(stats.dev, p.floor)
+    xc = jnp.clip(x, stats.mean - p.clip * d, stats.mean + p.clip * d)
+    mean = stats.mean + p.rate * (xc - stats.mean)
+    dev = stats.dev + p.rate * (jnp.abs(xc - stats.mean) - stats.dev)
+    x = jnp.asarray(x, jnp.float32)
+    return RunningStats(jnp.where(seen, mean, x), jnp.where(seen, dev, p.prior))
+
+
+def online_thresholds(stats: RunningStats, seen, p: OnlineParams) -> tuple[Array, Array]:
+    """The online rule's (τ0, τ1) from a step's running statistics of its own final qualities; −inf before
+    any frame was seen (no repeat, next frame at w0)."""
+    d = jnp.maximum(stats.dev, p.floor)
+    ninf = jnp.float32(-jnp.inf)
+    return jnp.where(seen, stats.mean - p.k0 * d, ninf), jnp.where(seen, stats.mean - p.k1 * d, ninf)
 
 
 # ------------------------------------------------------------------------------------------ the repeat loop

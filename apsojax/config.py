@@ -73,6 +73,11 @@ _PSO = {f.name: f.default for f in dataclasses.fields(PSOParams)}  # the swarm's
 _CREATE = {
     k: p.default for k, p in inspect.signature(TrackerParams.create).parameters.items() if p.default is not p.empty
 }  # the tracker's own defaults (a KeyError below if one goes)
+_ONLINE = {
+    k: p.default
+    for k, p in inspect.signature(adaptive.OnlineParams.create).parameters.items()
+    if p.default is not p.empty
+}  # the online rule's defaults
 
 
 def _setting(default, **metadata):
@@ -95,23 +100,45 @@ class PSOSettings:
 
 @dataclasses.dataclass(frozen=True)
 class APSOSettings:
-    """APSO's starting inertias (§6, §7: :data:`apsojax.adaptive.W0` ...) and the path of its τ0/τ1 file
-    (None: the bundled default)."""
+    """APSO's starting inertias (§6, §7: :data:`apsojax.adaptive.W0` ...), its threshold rule (``online``:
+    running statistics of the run's own qualities, see :mod:`apsojax.adaptive`; ``fixed``: §6.2), the path
+    of the fixed rule's τ0/τ1 file (None: the bundled default) and the online rule's coefficients (the
+    running statistics are also the lost-track test's)."""
 
     w0: float = _setting(adaptive.W0, gt=0)
     w1: float = _setting(adaptive.W1, gt=0)
     w2: float = _setting(adaptive.W2, gt=0)
+    rule: Literal["online", "fixed"] = "online"
     thresholds: str | None = _setting(None, path=True)
+    online_rate: float = _setting(_ONLINE["rate"], gt=0, le=1)
+    online_k1: float = _setting(_ONLINE["k1"], ge=0)
+    online_k0: float = _setting(_ONLINE["k0"], ge=0)
+    online_floor: float = _setting(_ONLINE["floor"], gt=0)
+    online_prior: float = _setting(_ONLINE["prior"], gt=0)
+    online_clip: float = _setting(_ONLINE["clip"], gt=0)
+
+    def stats(self) -> adaptive.OnlineParams:
+        return adaptive.OnlineParams.create(
+            self.online_rate, self.online_k1, self.online_k0, self.online_floor, self.online_prior, self.online_clip
+        )
 
 
 @dataclasses.dataclass(frozen=True)
 class HPSOSettings:
-    """HPSO's (and the flat PSO baseline's) starting inertia A (§5, §7), a search-range multiplier and the
-    search bounds' reach; defaults from :meth:`apsojax.track.TrackerParams.create`."""
+    """HPSO's (and the flat PSO baseline's) starting inertia A (§5, §7), and for every method a search-range
+    multiplier, the search bounds' reach, the motion model's coefficients, the box growth after large motion
+    and the lost-track test and recovery (see :mod:`apsojax.track`); defaults from
+    :meth:`apsojax.track.TrackerParams.create`."""
 
     inertia: float = _setting(_CREATE["hpso_inertia"], gt=0)
     range_scale: float = _setting(_CREATE["range_scale"], gt=0)
     bound_factor: float = _setting(_CREATE["bound_factor"], gt=0, inf=True)
+    damping: float = _setting(_CREATE["damping"], ge=0, le=1)
+    motion_rate: float = _setting(_CREATE["motion_rate"], gt=0, le=1)
+    box_growth: float = _setting(_CREATE["box_growth"], ge=0)
+    box_cap: float = _setting(_CREATE["box_cap"], ge=0)
+    lost_k: float = _setting(_CREATE["lost_k"], gt=0, inf=True)
+    recover_scale: float = _setting(_CREATE["recover_scale"], gt=0)
 
 
 SECTION_TYPES: dict[str, type] = {
@@ -312,7 +339,8 @@ class RunConfig:
     def params(self, n_steps: int, thresholds: adaptive.Thresholds | None = None) -> TrackerParams:
         """The :class:`apsojax.track.TrackerParams` of this configuration for a hierarchy of ``n_steps`` (the one
         mapping from configuration to parameters); ``thresholds`` overrides APSO's τ0/τ1."""
-        if self.method == "apso" and thresholds is None:
+        rule = "fixed" if thresholds is not None else self.apso.rule
+        if self.method == "apso" and rule == "fixed" and thresholds is None:
             thresholds = self.thresholds()
             if len(thresholds.tau0) != n_steps:
                 where = self.apso.thresholds or "the bundled thresholds"
@@ -329,6 +357,14 @@ class RunConfig:
             range_scale=self.hpso.range_scale,
             bound_factor=self.hpso.bound_factor,
             pso_params=self.pso.params(),
+            rule=rule if self.method == "apso" else None,
+            stats=self.apso.stats(),
+            damping=self.hpso.damping,
+            motion_rate=self.hpso.motion_rate,
+            box_growth=self.hpso.box_growth,
+            box_cap=self.hpso.box_cap,
+            lost_k=self.hpso.lost_k,
+            recover_scale=self.hpso.recover_scale,
         )
 
     def tracker(self, seq, *, frame: int = 0, pose=None, dims=None, hierarchy=None):
@@ -468,6 +504,11 @@ def _build(
         raise ConfigError(
             f"{where('hpso.inertia')}: hpso.inertia must be above pso.inertia_stop "
             f"({p['inertia_stop']:g}); got {h['inertia']:g}"
+        )
+    if a["online_k1"] > a["online_k0"]:
+        raise ConfigError(
+            f"{where('apso.online_k1')}: apso.online_k1 <= apso.online_k0 is required (tau0 <= tau1), got "
+            f"{a['online_k1']:g} > {a['online_k0']:g}"
         )
     o = merged["observe"]
     if o["shadow_lo"] > o["shadow_hi"]:

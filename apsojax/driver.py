@@ -23,7 +23,7 @@ from .cameras import Cameras
 from .fitness import Observations, make_model
 from .hierarchy import Hierarchy
 from .results import TrackResult
-from .track import FrameRecord, Problem, TrackerConfig, TrackerParams, TrackState, init_state, track_frame
+from .track import FrameRecord, Memory, Problem, TrackerConfig, TrackerParams, TrackState, init_state, track_frame
 
 __all__ = ["Tracker", "trial_mesh", "frame_program", "TRIAL_AXIS"]
 
@@ -263,6 +263,7 @@ class Tracker:
             jnp.asarray(result.next_level[:, -1], jnp.int32),
             state.key,
             jnp.full((n_trials,), k, jnp.int32),
+            Memory.from_flat(result.memory[:, -1], self.hierarchy.n_steps),
         )
 
     def step(self, states: TrackState, obs: Observations, mesh=None) -> tuple[TrackState, FrameRecord]:

@@ -16,6 +16,8 @@ Everything here is NumPy: the device side ends at :class:`apsojax.track.FrameRec
   every value None without ground truth.
 - ``overlap``: 2 − the whole-body fitness of each trial and frame (the paper's Table 4), with ``mean``,
   ``std_across_trials``, ``std_across_frames``.
+- ``frames_lost`` and ``frames_recovered``: frames that failed the lost-track test, and those of them its
+  recovery pass re-acquired (:mod:`apsojax.track`), per trial, mean over trials.
 - ``evaluations_per_frame`` (fitness evaluations), ``repeats_per_frame`` (APSO's repeated steps),
   ``truncated_per_frame`` (steps whose PSO search was cut short by ``max_iterations``): means over trials
   and frames.
@@ -84,7 +86,7 @@ SPREADS = {"trials": "std_across_trials", "frames": "std_across_frames"}
 class TrackResult(NamedTuple):
     """Per trial and frame (arrays of shape (trials, frames, ...)); ``seconds`` per frame for the batch.
 
-    The first nine fields are :class:`apsojax.track.FrameRecord`'s, stacked over frames (``poses`` is its
+    The first thirteen fields are :class:`apsojax.track.FrameRecord`'s, stacked over frames (``poses`` is its
     ``pose``); ``result`` holds each step's PSO result code (:class:`apsojax.pso.RESULTS`, 0: the inertia
     schedule ran to its end; 1: cut short by ``max_iterations``).
     """
@@ -97,8 +99,12 @@ class TrackResult(NamedTuple):
     repeats: np.ndarray
     evaluations: np.ndarray
     result: np.ndarray
-    next_level: np.ndarray  # the inertia level each step starts the next frame with (with `poses`, what a
-    # resumed run needs: see `resume_state`)
+    next_level: np.ndarray  # the inertia level each step starts the next frame with (with `poses` and
+    # `memory`, what a resumed run needs: see `resume_state`)
+    lost: np.ndarray  # the frame failed the lost-track test (apsojax.track)
+    recovered: np.ndarray  # ... and its recovery pass passed it
+    fitness_z: np.ndarray  # the lost-track test's statistic
+    memory: np.ndarray  # (trials, frames, M) the running statistics after each frame (apsojax.track.Memory)
     seconds: np.ndarray  # (frames,) wall time of each frame's batched call (the first includes compilation)
     frames: np.ndarray  # (frames,) sequence frame indices
 
@@ -168,6 +174,7 @@ class _Moments:
 
 
 _COUNTS = ("evaluations", "repeats", "truncated")  # summed per frame: fitness evaluations, repeats, truncations
+_FLAGS = ("lost", "recovered")  # counted per trial: frames lost, frames recovered
 
 
 class RunningSummary:
@@ -178,7 +185,7 @@ class RunningSummary:
         self.error, self.overlap = _Moments(worst=True), _Moments()
         self.trials = self.frames = 0
         self.first = self.last = self.first_seconds = None
-        self.rest_seconds, self.sums = 0.0, dict.fromkeys(_COUNTS, 0.0)
+        self.rest_seconds, self.sums = 0.0, dict.fromkeys(_COUNTS + _FLAGS, 0.0)
 
     def add(self, chunk: TrackResult, truth: np.ndarray | None = None) -> RunningSummary:
         """Add ``chunk``'s frames; ``truth`` (chunk frames, 15, 3) aligned with ``chunk.frames``, or None."""
@@ -189,7 +196,8 @@ class RunningSummary:
             self.error.add(mean_joint_error(chunk.joints, truth), frames)
         self.overlap.add(2.0 - np.asarray(chunk.fitness, np.float64), frames)
         counts = (chunk.evaluations, np.sum(chunk.repeats, -1), np.sum(np.asarray(chunk.result) == TRUNCATED, -1))
-        for k, v in zip(_COUNTS, counts):
+        counts += tuple(np.asarray(getattr(chunk, k)) != 0 for k in _FLAGS)
+        for k, v in zip(_COUNTS + _FLAGS, counts):
             self.sums[k] = self.sums[k] + np.asarray(v, np.float64).sum(1)
         secs = np.asarray(chunk.seconds, np.float64)
         if self.first_seconds is None:
@@ -201,6 +209,7 @@ class RunningSummary:
     def as_dict(self) -> dict[str, Any]:
         n = self.frames
         per = {f"{k}_per_frame": self.sums[k] / max(n, 1) for k in _COUNTS}
+        per |= {f"frames_{k}": self.sums[k] for k in _FLAGS}
         spf = _num(self.rest_seconds / (n - 1) if n > 1 else self.first_seconds)
         rows = [
             {"trial": t, "frames": n, "error_mm": self.error.stats(t), "overlap": self.overlap.stats(t)}

@@ -17,6 +17,27 @@ once per configuration. The driver that runs it over a sequence is `apsojax.driv
 #   trials: with the limits alone 1 trial flipped the right arm overhead (α⁷ −91°, β⁷ −139° in one frame,
 #   a spurious optimum the A = 2 swarm flies to) and lost the body (190 mm), another reached 75 mm; with
 #   `bound_factor = 2` all 20 stayed under 28 mm. `bound_factor = inf` gives the paper's behaviour.
+
+Following fast motion (issue 9; §8 suggests a motion model, e.g. auto-regressive): the frame's swarm centre is
+the last estimate (``predict="none"``, the paper's), a constant-velocity, damped-velocity or per-DOF AR(1)
+prediction of the velocity fitted online (``"ar"``: v_t ≈ a v_{t−1}, a ∈ [0, 1] by exponentially weighted least
+squares, so a DOF whose estimates only jitter gets a ≈ 0). With a prediction, particle 1 sits on the last
+estimate, so a step never ends worse than either. Each DOF's box is at least `box_growth` × its recent
+prediction error (exponentially weighted |estimate − centre|), at most `box_cap` A = 2 boxes: the region
+grows after large motion and shrinks back. With ``anchor="centroid"`` the root position follows the visual
+evidence: it moves by the frame-to-frame shift of the silhouettes' centroid, triangulated from the views'
+image-silhouette samples (a least-squares intersection of the rays through each view's sample mean), so the
+pelvis cannot slide away from where the person is.
+
+Lost-track detection and recovery (issue 9): the whole-body fitness of the frame's estimate is compared with
+its running statistics (`adaptive.RunningStats`); more than `lost_k` deviations worse is *lost*. A lost frame is
+searched once more, inside the same program (a ``lax.while_loop`` of passes, so under vmap the extra pass
+runs only when some trial is lost): from the best of a few hypotheses by whole-body fitness (the estimate, its
+legs swapped left/right, its arms swapped, its arms hanging, the last frame's estimate, the prediction, and the
+estimate, the last one and the last not lost, each with the root at the silhouette centroid plus the running
+root − centroid offset of the frames not lost), every step at w2, the root steps' boxes × `recover_scale`.
+The better pass by whole-body fitness is kept; *recovered* when it is no longer lost. Both flags are in the
+record; the extra evaluations are counted.
 """
 
 from __future__ import annotations
@@ -44,6 +65,8 @@ __all__ = [
     "check_pose",
     "init_state",
     "track_frame",
+    "Memory",
+    "silhouette_centroid",
 ]
 
 
@@ -55,7 +78,11 @@ class TrackerConfig:
     - `method`: ``"apso"`` (adaptive, §6), ``"hpso"`` (Table 2 with A = 2, §5) or ``"pso"`` (flat 31-D baseline).
     - `n_particles`: swarm size (paper: 10). The flat baseline uses `flat_particles` instead.
     - `scoring`: which segments a step scores, ``"placed"`` or ``"whole"`` (the paper's); see `hierarchy`.
-    - `predict`: swarm centre ``"none"`` (last estimate) or ``"velocity"`` (constant-velocity prediction).
+    - `predict`: swarm centre ``"none"`` (last estimate), ``"velocity"`` (constant velocity), ``"damped"``
+      (velocity × `TrackerParams.damping`) or ``"ar"`` (per-DOF AR(1) velocity model fitted online).
+    - `anchor`: ``"centroid"``: the root position moves with the triangulated silhouette centroid; ``"none"``:
+      with `predict`.
+    - `recover`: detect a lost frame (whole-body fitness against its running statistics) and search it again.
     - `fitness`: the kernel's `FitnessConfig`.
     - `max_iterations`: static cap on PSO moves per search (the schedule stops at 60 for A = 2); a search it
       cuts short is recorded (`FrameRecord.result`).
@@ -69,7 +96,9 @@ class TrackerConfig:
     # 120: HPSO's 7320 evaluations a frame
     flat_particles: int = dataclasses.field(default=120, metadata={"ge": 2, "le": 100_000})
     scoring: Literal["placed", "whole"] = "placed"
-    predict: Literal["none", "velocity"] = "none"
+    predict: Literal["none", "velocity", "damped", "ar"] = "none"
+    anchor: Literal["none", "centroid"] = "centroid"
+    recover: bool = True
     fitness: FitnessConfig = FitnessConfig()
     max_iterations: int = dataclasses.field(default=200, metadata={"ge": 1, "le": 100_000})
     partial: bool = True
@@ -79,8 +108,10 @@ class TrackerConfig:
             raise ValueError(f"unknown method {self.method!r}: choose apso, hpso or pso")
         if self.scoring not in ("placed", "whole"):
             raise ValueError(f"scoring must be 'placed' or 'whole', got {self.scoring!r}")
-        if self.predict not in ("none", "velocity"):
-            raise ValueError(f"predict must be 'none' or 'velocity', got {self.predict!r}")
+        if self.predict not in ("none", "velocity", "damped", "ar"):
+            raise ValueError(f"predict must be 'none', 'velocity', 'damped' or 'ar', got {self.predict!r}")
+        if self.anchor not in ("none", "centroid"):
+            raise ValueError(f"anchor must be 'none' or 'centroid', got {self.anchor!r}")
         if self.n_particles < 2 or self.flat_particles < 2:
             raise ValueError("a swarm needs at least 2 particles")
         if self.max_iterations < 1:
@@ -105,6 +136,14 @@ class TrackerParams(eqx.Module):
     range_scale: Float[Array, ""]  # multiplies every step's search half-range
     bound_factor: Float[Array, ""]  # search bounds: joint limits ∩ centre ± bound_factor × box (inf: limits)
     pso: pso.PSOParams
+    online: Bool[Array, ""]  # APSO's thresholds: the online rule (True) or the fixed tau0/tau1 (§6.2)
+    stats: adaptive.OnlineParams  # running statistics: the online rule and the lost-track test
+    damping: Float[Array, ""]  # predict="damped": centre = last + damping × last velocity
+    motion_rate: Float[Array, ""]  # weight of a new frame in the AR fit and the prediction-error average
+    box_growth: Float[Array, ""]  # a DOF's box is at least box_growth × its recent prediction error (0: off)
+    box_cap: Float[Array, ""]  # ... and at most box_cap × its A = 2 box
+    lost_k: Float[Array, ""]  # lost: whole-body fitness > running mean + lost_k × deviation (inf: never)
+    recover_scale: Float[Array, ""]  # the recovery pass's boxes: × this (A = 2)
 
     @classmethod
     def create(
@@ -116,22 +155,46 @@ class TrackerParams(eqx.Module):
         range_scale: float = 1.0,
         bound_factor: float = 2.0,
         pso_params: pso.PSOParams | None = None,
+        rule: Literal["online", "fixed"] | None = None,
+        stats: adaptive.OnlineParams | None = None,
+        damping: float = 0.5,
+        motion_rate: float = 0.3,
+        box_growth: float = 2.0,
+        box_cap: float = 2.0,
+        lost_k: float = 4.0,
+        recover_scale: float = 2.0,
     ) -> "TrackerParams":
-        """Without ``thresholds`` (HPSO, PSO) τ0 = τ1 = −inf: a step never repeats."""
+        """Without ``thresholds`` (HPSO, PSO) τ0 = τ1 = −inf: a step never repeats. ``rule`` (APSO): ``"fixed"``
+        uses ``thresholds`` (§6.2), ``"online"`` the running statistics; default: fixed when ``thresholds``
+        are given, else online."""
+        rule = ("online" if thresholds is None else "fixed") if rule is None else rule
+        if rule not in ("online", "fixed"):
+            raise ValueError(f"rule must be 'online' or 'fixed', got {rule!r}")
+        if rule == "fixed" and thresholds is None:
+            raise ValueError("the fixed rule needs thresholds (adaptive.Thresholds)")
         if thresholds is None:
             tau0 = tau1 = jnp.full((n_steps,), -jnp.inf, jnp.float32)
         else:
             tau0, tau1 = thresholds.arrays()
             if tau0.shape != (n_steps,):
                 raise ValueError(f"thresholds have {tau0.shape[0]} steps, the hierarchy has {n_steps}")
+        f = jnp.float32
         return cls(
             levels=jnp.asarray(levels, jnp.float32),
-            hpso_inertia=jnp.float32(hpso_inertia),
+            hpso_inertia=f(hpso_inertia),
             tau0=tau0,
             tau1=tau1,
-            range_scale=jnp.float32(range_scale),
-            bound_factor=jnp.float32(bound_factor),
+            range_scale=f(range_scale),
+            bound_factor=f(bound_factor),
             pso=pso.PSOParams() if pso_params is None else pso_params,
+            online=jnp.asarray(rule == "online"),
+            stats=adaptive.OnlineParams.create() if stats is None else stats,
+            damping=f(damping),
+            motion_rate=f(motion_rate),
+            box_growth=f(box_growth),
+            box_cap=f(box_cap),
+            lost_k=f(lost_k),
+            recover_scale=f(recover_scale),
         )
 
 
@@ -145,14 +208,53 @@ class Problem(eqx.Module):
     hierarchy: Hierarchy
 
 
+class Memory(NamedTuple):
+    """The running statistics one frame hands to the next (see the module docstring); `flat` / `from_flat`
+    pack them into the one vector a `FrameRecord` keeps, so that a resumed run continues bitwise."""
+
+    quality: adaptive.RunningStats  # each step's final quality (steps,): the online rule
+    fitness: adaptive.RunningStats  # the whole-body fitness (): the lost-track test
+    ar_xy: Float[Array, " 31"]  # AR(1) fit: weighted sums of v_t v_{t-1} ...
+    ar_xx: Float[Array, " 31"]  # ... and of v_{t-1}²
+    error: Float[Array, " 31"]  # weighted mean |estimate − swarm centre| per DOF
+    centroid: Float[Array, " 3"]  # the last triangulated silhouette centroid (mm)
+    offset: Float[Array, " 3"]  # weighted mean of root position − centroid over frames not lost
+    good: Float[Array, " 31"]  # the estimate of the last frame not lost
+    centroid_ok: Float[Array, ""]  # 1 where `centroid` and `offset` hold one
+
+    @classmethod
+    def zeros(cls, n_steps: int) -> "Memory":
+        z = lambda *s: jnp.zeros(s, jnp.float32)  # noqa: E731
+        st = adaptive.RunningStats
+        return cls(st(z(n_steps), z(n_steps)), st(z(), z()), z(N_DOF), z(N_DOF), z(N_DOF), z(3), z(3), z(N_DOF), z())
+
+    def flat(self) -> Float[Array, " M"]:
+        return jnp.concatenate([jnp.atleast_1d(a) for a in jax.tree.leaves(self)])
+
+    @classmethod
+    def from_flat(cls, v, n_steps: int) -> "Memory":
+        """The inverse of `flat` (``v``: (..., M), e.g. a run's records with a trial axis)."""
+        v = jnp.asarray(v, jnp.float32)
+        sizes = [n_steps, n_steps, 1, 1, N_DOF, N_DOF, N_DOF, 3, 3, N_DOF, 1]
+        if v.shape[-1] != sum(sizes):
+            raise ValueError(f"a memory vector of {n_steps} steps has {sum(sizes)} values, got {v.shape[-1]}")
+        parts, at = [], 0
+        for n in sizes:
+            parts.append(v[..., at : at + n] if n > 1 else v[..., at])
+            at += n
+        q, f = adaptive.RunningStats(parts[0], parts[1]), adaptive.RunningStats(parts[2], parts[3])
+        return cls(q, f, *parts[4:])
+
+
 class TrackState(eqx.Module):
     """What one frame hands to the next (one trial; vmap adds a leading trial axis)."""
 
     pose: Float[Array, " 31"]
-    previous: Float[Array, " 31"]  # the estimate before, for constant-velocity prediction
+    previous: Float[Array, " 31"]  # the estimate before, for the velocity predictions
     level: Int[Array, " steps"]  # APSO inertia level per step for the next frame
     key: PRNGKeyArray  # this trial's key; frame t draws from fold_in(key, t) (t counts frames tracked)
     frame: Int[Array, ""]
+    memory: Memory  # running statistics (online thresholds, lost-track test, motion model, root anchor)
 
 
 class FrameRecord(NamedTuple):
@@ -165,6 +267,10 @@ class FrameRecord(NamedTuple):
     evaluations: Int[Array, ""]  # fitness evaluations this frame (initial swarms included)
     result: Int[Array, " steps"]  # worst apsojax.pso.RESULTS code of each step's searches
     next_level: Int[Array, " steps"]  # inertia level each step starts the next frame with (Fig. 2)
+    lost: Bool[Array, ""]  # the first pass's estimate failed the lost-track test
+    recovered: Bool[Array, ""]  # lost, and the recovery pass's estimate passes the test
+    fitness_z: Float[Array, ""]  # deviations the first pass's whole-body fitness is above its running mean
+    memory: Float[Array, " M"]  # `Memory.flat()` after this frame (what a resumed run continues from)
 
 
 class StepInputs(NamedTuple):
@@ -178,6 +284,7 @@ class StepInputs(NamedTuple):
     tau1: Float[Array, ""]
     level: Int[Array, ""]  # starting inertia level
     step: Int[Array, ""]  # the step's index (its key is fold_in(frame key, step))
+    scale: Float[Array, ""]  # multiplies the step's box (the recovery pass widens the root steps')
     seg_index: Int[Array, " K"]  # partial evaluation: the segments the step moves and scores
     seg_valid: Bool[Array, " K"]
 
@@ -229,7 +336,8 @@ def init_state(pose0, key: PRNGKeyArray, n_steps: int, start_level: int = 0) -> 
     pose0 = jnp.asarray(pose0, jnp.float32)
     if pose0.shape != (N_DOF,):
         raise ValueError(f"initial pose must have shape (31,), got {pose0.shape}")
-    return TrackState(pose0, pose0, jnp.full((n_steps,), start_level, jnp.int32), key, jnp.int32(0))
+    level = jnp.full((n_steps,), start_level, jnp.int32)
+    return TrackState(pose0, pose0, level, key, jnp.int32(0), Memory.zeros(n_steps))
 
 
 def _step_fitness(problem: Problem, pose, xs: StepInputs, fcfg: FitnessConfig, partial: bool):
@@ -250,65 +358,221 @@ def _step_fitness(problem: Problem, pose, xs: StepInputs, fcfg: FitnessConfig, p
     )
 
 
+def silhouette_centroid(cams: Cameras, obs: Observations) -> tuple[Float[Array, " 3"], Bool[Array, ""]]:
+    """The 3D point nearest (least squares) to every view's ray through the mean of its image-silhouette
+    samples, and whether at least two views had samples: where the person is, from the images alone."""
+    w = obs.coverage_valid.astype(jnp.float32)
+    n = jnp.sum(w, 1)
+    m = jnp.sum(obs.coverage_xy * w[..., None], 1) / jnp.maximum(n, 1.0)[:, None]
+    d = jnp.einsum("cji,cj->ci", cams.R, jnp.concatenate([m, jnp.ones_like(m[:, :1])], -1))  # Rᵀ [x, y, 1]
+    d = d / jnp.linalg.norm(d, axis=-1, keepdims=True)
+    o = -jnp.einsum("cji,cj->ci", cams.R, cams.t)  # camera centres
+    use = (n >= 8).astype(jnp.float32)
+    P = jnp.eye(3) - d[:, :, None] * d[:, None, :]
+    A = jnp.einsum("c,cij->ij", use, P)
+    b = jnp.einsum("c,cij,cj->i", use, P, o)
+    c = jnp.linalg.solve(A + 1e-6 * jnp.eye(3), b)
+    ok = (jnp.sum(use) >= 2) & jnp.all(jnp.isfinite(c))
+    return jnp.where(ok, c, 0.0), ok
+
+
+# left/right mirror pairs for the recovery hypotheses: α and γ change sign between the sides, β does not
+_LEGS = ((23, 24, 25, 26), (27, 28, 29, 30), (-1.0, 1.0, -1.0, 1.0))
+_ARMS = ((8, 9, 10, 11, 12, 13), (14, 15, 16, 17, 18, 19), (-1.0, 1.0, -1.0, 1.0, -1.0, 1.0))
+
+
+def _swapped(pose, pairs):
+    left, right, sign = (jnp.asarray(a) for a in pairs)
+    return pose.at[left].set(sign * pose[right]).at[right].set(sign * pose[left])
+
+
+def _predict(config: TrackerConfig, params: TrackerParams, state: TrackState, centroid, centroid_ok):
+    """The frame's swarm centre (see the module docstring)."""
+    mem, pose = state.memory, state.pose
+    v = pose - state.previous
+    if config.predict == "velocity":
+        centre = pose + v
+    elif config.predict == "damped":
+        centre = pose + params.damping * v
+    elif config.predict == "ar":
+        a = jnp.clip(jnp.where(mem.ar_xx > 1e-12, mem.ar_xy / jnp.maximum(mem.ar_xx, 1e-12), 0.0), 0.0, 1.0)
+        centre = pose + a * v
+    else:
+        centre = pose
+    if config.anchor == "centroid":
+        ok = centroid_ok & (mem.centroid_ok > 0) & (state.frame > 0)
+        centre = centre.at[:3].set(jnp.where(ok, pose[:3] + centroid - mem.centroid, centre[:3]))
+    return centre
+
+
+class _Pass(NamedTuple):
+    """The carry of the passes loop (pass 0: the frame's search; pass 1: the recovery search)."""
+
+    i: Int[Array, ""]
+    pose: Float[Array, " 31"]
+    f: Float[Array, ""]
+    out: StepOutputs
+    evaluations: Int[Array, ""]
+    lost: Bool[Array, ""]
+    recovered: Bool[Array, ""]
+    z: Float[Array, ""]
+
+
 def track_frame(
     problem: Problem, params: TrackerParams, state: TrackState, config: TrackerConfig
 ) -> tuple[TrackState, FrameRecord]:
     """Estimate one frame's pose from ``state`` (the previous frame's). Pure; jit/vmap it."""
     body, hier, fcfg = problem.model.body, problem.hierarchy, config.fitness
+    m, cams, obs = problem.model, problem.cameras, problem.observations
     adaptive_mode = config.method == "apso"
     use_partial = config.partial and fcfg.sampler == "2d" and hier.n_steps > 1
     k_frame = jax.random.fold_in(state.key, state.frame)
-    centre = state.pose
-    if config.predict == "velocity":
-        centre = body.clip(state.pose + (state.pose - state.previous))
+    mem, seen, last = state.memory, state.frame > 0, state.pose
+    centroid, centroid_ok = silhouette_centroid(cams, obs)
+    centre = body.clip(_predict(config, params, state, centroid, centroid_ok))
+    guard = config.predict != "none" or config.anchor != "none"  # particle 1 on the last estimate
+    on0, on1 = adaptive.online_thresholds(mem.quality, seen, params.stats)
+    tau0, tau1 = jnp.where(params.online, on0, params.tau0), jnp.where(params.online, on1, params.tau1)
+    grow = params.box_growth * mem.error
+    anchored = centroid_ok & (mem.centroid_ok > 0)
+    anchor = lambda p: p.at[:3].set(jnp.where(anchored, centroid + mem.offset, p[:3]))  # noqa: E731
+    # the recovery pass widens the boxes of the steps that move the root (the limbs keep their A = 2 boxes)
+    root_step = jnp.any(hier.dof_valid & (hier.dof_index < 6), axis=1)
 
-    def step(pose, xs: StepInputs):
-        lower = jnp.where(xs.dof_valid, body.lower[xs.dof_index], 0.0)
-        upper = jnp.where(xs.dof_valid, body.upper[xs.dof_index], 0.0)
-        fn = _step_fitness(problem, pose, xs, fcfg, use_partial)
+    def hierarchy_pass(start_pose, levels, scales, salt):
+        def step(pose, xs: StepInputs):
+            lower = jnp.where(xs.dof_valid, body.lower[xs.dof_index], 0.0)
+            upper = jnp.where(xs.dof_valid, body.upper[xs.dof_index], 0.0)
+            fn = _step_fitness(problem, pose, xs, fcfg, use_partial)
+            full = xs.half_range * params.range_scale * xs.scale  # the A = 2 box
+            floor = jnp.where(xs.dof_valid, jnp.minimum(grow[xs.dof_index], params.box_cap * full), 0.0)
 
-        def search(level, x_centre, key) -> adaptive.Search:
-            A = params.levels[level] if adaptive_mode else params.hpso_inertia
-            box = xs.half_range * params.range_scale * (A / 2.0)
-            # the search bounds: the joint limits, narrowed to `bound_factor` boxes around the centre
-            reach = jnp.where(box > 0, params.bound_factor * box, 0.0)  # (inf × a pinned 0 would be NaN)
-            bounds = pso.Bounds(jnp.maximum(lower, x_centre - reach), jnp.minimum(upper, x_centre + reach))
-            swarm = pso.init_swarm(key, x_centre, box, bounds, config.particles, include_centre=True)
-            solver = pso.PSO(params.pso.with_inertia(A), config.max_iterations)
-            sol = pso.minimise(fn, solver, swarm, bounds)
-            return adaptive.Search(sol.x, sol.f, sol.n_evaluations, sol.result)
+            def search(level, x_centre, key) -> adaptive.Search:
+                A = params.levels[level] if adaptive_mode else params.hpso_inertia
+                box = jnp.maximum(full * (A / 2.0), floor)
+                # the search bounds: the joint limits, narrowed to `bound_factor` boxes around the centre
+                reach = jnp.where(box > 0, params.bound_factor * box, 0.0)  # (inf × a pinned 0 would be NaN)
+                bounds = pso.Bounds(jnp.maximum(lower, x_centre - reach), jnp.minimum(upper, x_centre + reach))
+                swarm = pso.init_swarm(key, x_centre, box, bounds, config.particles, include_centre=True)
+                if guard:
+                    alt = jnp.clip(jnp.where(xs.dof_valid, last[xs.dof_index], 0.0), bounds.lower, bounds.upper)
+                    swarm = swarm._replace(x=swarm.x.at[1].set(alt))
+                solver = pso.PSO(params.pso.with_inertia(A), config.max_iterations)
+                sol = pso.minimise(fn, solver, swarm, bounds)
+                return adaptive.Search(sol.x, sol.f, sol.n_evaluations, sol.result)
 
-        start = jnp.where(xs.dof_valid, pose[xs.dof_index], 0.0)
-        key = jax.random.fold_in(k_frame, xs.step)
-        if adaptive_mode:
-            best, repeats = adaptive.search_with_repeats(search, start, xs.level, xs.tau1, key)
-            next_level = adaptive.next_level(2.0 - best.f, xs.tau0, xs.tau1)
-        else:
-            best, repeats = search(xs.level, start, jax.random.fold_in(key, 0)), jnp.int32(0)
-            next_level = xs.level
-        pose = scatter_dofs(pose, xs.dof_index, xs.dof_valid, best.x)
-        return pose, StepOutputs(2.0 - best.f, xs.level, repeats, best.evaluations, next_level, best.result)
+            start = jnp.where(xs.dof_valid, pose[xs.dof_index], 0.0)
+            key = jax.random.fold_in(k_frame, xs.step)
+            if adaptive_mode:
+                best, repeats = adaptive.search_with_repeats(search, start, xs.level, xs.tau1, key)
+                next_level = adaptive.next_level(2.0 - best.f, xs.tau0, xs.tau1)
+            else:
+                best, repeats = search(xs.level, start, jax.random.fold_in(key, 0)), jnp.int32(0)
+                next_level = xs.level
+            pose = scatter_dofs(pose, xs.dof_index, xs.dof_valid, best.x)
+            return pose, StepOutputs(2.0 - best.f, xs.level, repeats, best.evaluations, next_level, best.result)
 
-    rows = (
-        hier.dof_index,
-        hier.dof_valid,
-        hier.half_range,
-        hier.seg_weights,
-        params.tau0,
-        params.tau1,
-        state.level,
-        jnp.arange(hier.n_steps, dtype=jnp.int32),
+        rows = (
+            hier.dof_index,
+            hier.dof_valid,
+            hier.half_range,
+            hier.seg_weights,
+            tau0,
+            tau1,
+            levels,
+            jnp.arange(hier.n_steps, dtype=jnp.int32) + salt,
+            scales,
+        )
+        # partial evaluation: one scan per run of steps with the same static number of moving segments (the
+        # hierarchy's `groups`); otherwise one scan over every step
+        one = ((0,),) * hier.n_steps, ((True,),) * hier.n_steps
+        groups = hier.groups if use_partial else ((0, hier.n_steps, *one),)
+        pose, outs = start_pose, []
+        for start, stop, seg_index, seg_valid in groups:
+            xs = StepInputs(*(a[start:stop] for a in rows), jnp.asarray(seg_index, jnp.int32), jnp.asarray(seg_valid))
+            pose, out = jax.lax.scan(step, pose, xs)
+            outs.append(out)
+        return pose, StepOutputs(*(jnp.concatenate(a) for a in zip(*outs)))
+
+    whole = lambda poses: swarm_fitness(m, cams, obs, poses, None, fcfg)  # noqa: E731
+    f_dev = jnp.maximum(mem.fitness.dev, params.stats.floor)
+
+    def one_pass(c: _Pass) -> _Pass:
+        first = c.i == 0
+        # recovery hypotheses around the first pass's estimate (evaluated, and counted, in the recovery pass)
+        hyp = body.clip(
+            jnp.stack(
+                [
+                    c.pose,
+                    _swapped(c.pose, _LEGS),
+                    _swapped(c.pose, _ARMS),
+                    c.pose.at[8:20].set(0.0),
+                    last,
+                    centre,
+                    anchor(c.pose),
+                    anchor(last),
+                    anchor(jnp.where(seen, mem.good, last)),
+                ]
+            )
+        )
+        f_hyp = whole(hyp)
+        start = jnp.where(first, centre, hyp[jnp.argmin(f_hyp)])
+        levels = jnp.where(first, state.level, adaptive.TOP_LEVEL)
+        scale = jnp.where(first | ~root_step, jnp.float32(1.0), params.recover_scale)
+        pose, out = hierarchy_pass(start, levels, scale, c.i * 1000)
+        f = whole(pose[None])[0]
+        z = jnp.where(seen, (f - mem.fitness.mean) / f_dev, 0.0)
+        is_lost = seen & (z > params.lost_k)
+        better = first | (f < c.f)
+        pick = lambda new, old: jnp.where(better, new, old)  # noqa: E731
+        best_f = pick(f, c.f)
+        evals = jnp.sum(out.evaluations) + 1 + jnp.where(first, 0, hyp.shape[0])
+        return _Pass(
+            c.i + 1,
+            pick(pose, c.pose),
+            best_f,
+            jax.tree.map(pick, out, c.out),
+            c.evaluations + evals,
+            jnp.where(first, is_lost, c.lost),
+            ~first & c.lost & ~(seen & ((best_f - mem.fitness.mean) / f_dev > params.lost_k)),
+            jnp.where(first, z, c.z),
+        )
+
+    def more(c: _Pass):
+        return (c.i == 0) | ((c.i == 1) & c.lost) if config.recover else c.i == 0
+
+    S = hier.n_steps
+    zi, zf = jnp.zeros(S, jnp.int32), jnp.zeros(S, jnp.float32)
+    c0 = _Pass(
+        jnp.int32(0),
+        centre,
+        jnp.float32(jnp.inf),
+        StepOutputs(zf, zi, zi, zi, zi, zi),
+        jnp.int32(0),
+        *(jnp.bool_(False),) * 2,
+        jnp.float32(0),
     )
-    # partial evaluation: one scan per run of steps with the same static number of moving segments (the
-    # hierarchy's `groups`); otherwise one scan over every step
-    groups = hier.groups if use_partial else ((0, hier.n_steps, ((0,),) * hier.n_steps, ((True,),) * hier.n_steps),)
-    pose, outs = centre, []
-    for start, stop, seg_index, seg_valid in groups:
-        xs = StepInputs(*(a[start:stop] for a in rows), jnp.asarray(seg_index, jnp.int32), jnp.asarray(seg_valid))
-        pose, out = jax.lax.scan(step, pose, xs)
-        outs.append(out)
-    out = StepOutputs(*(jnp.concatenate(a) for a in zip(*outs)))
-    f_all = swarm_fitness(problem.model, problem.cameras, problem.observations, pose[None], None, fcfg)[0]
+    c = jax.lax.while_loop(more, one_pass, c0)
+    pose, out, f_all = c.pose, c.out, c.f
+
+    # the running statistics the next frame starts from
+    r = params.motion_rate
+    v_new, v_old = pose - last, last - state.previous
+    new_mem = Memory(
+        adaptive.running_update(mem.quality, out.quality, seen, params.stats),
+        adaptive.running_update(mem.fitness, f_all, seen, params.stats),
+        (1 - r) * mem.ar_xy + r * v_new * v_old,
+        (1 - r) * mem.ar_xx + r * v_old * v_old,
+        (1 - r) * mem.error + r * jnp.abs(pose - centre),
+        jnp.where(centroid_ok, centroid, mem.centroid),
+        jnp.where(
+            centroid_ok & (~c.lost | c.recovered),
+            jnp.where(mem.centroid_ok > 0, (1 - r) * mem.offset + r * (pose[:3] - centroid), pose[:3] - centroid),
+            mem.offset,
+        ),
+        jnp.where(~c.lost | c.recovered, pose, jnp.where(seen, mem.good, last)),
+        jnp.maximum(mem.centroid_ok, centroid_ok.astype(jnp.float32)),
+    )
     record = FrameRecord(
         pose,
         joint_positions(body, pose),
@@ -316,8 +580,12 @@ def track_frame(
         out.quality,
         out.start_level,
         out.repeats,
-        jnp.sum(out.evaluations) + 1,
+        c.evaluations,
         out.result,
         out.next_level,
+        c.lost,
+        c.recovered,
+        c.z,
+        new_mem.flat(),
     )
-    return TrackState(pose, state.pose, out.next_level, state.key, state.frame + 1), record
+    return TrackState(pose, last, out.next_level, state.key, state.frame + 1, new_mem), record

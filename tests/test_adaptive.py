@@ -223,3 +223,84 @@ def test_unknown_default_combination_raises(silhouette, scoring):
     with pytest.raises(ThresholdError, match="no bundled thresholds") as e:
         default_thresholds(silhouette, scoring)
     assert silhouette in str(e.value) and scoring in str(e.value)
+
+
+# --- the online rule: thresholds from the run's own qualities ----------------------------------------------
+
+ONLINE = adaptive.OnlineParams.create()
+
+
+def _online_levels(stream, p=ONLINE):
+    """Feed a (frames, steps) quality stream through the online rule as the tracker does: each frame's levels
+    from the statistics of the frames before, then the frame folded in. Returns (levels, last τ0, last τ1)."""
+
+    def frame(stats, qs):
+        q, seen = qs
+        tau0, tau1 = adaptive.online_thresholds(stats, seen, p)
+        return adaptive.running_update(stats, q, seen, p), (next_level(q, tau0, tau1), tau0, tau1)
+
+    stream = jnp.asarray(stream, jnp.float32)
+    seen = jnp.arange(len(stream)) > 0
+    zero = adaptive.RunningStats(jnp.zeros(stream.shape[1:]), jnp.zeros(stream.shape[1:]))
+    _, (lv, t0, t1) = jax.jit(lambda s: jax.lax.scan(frame, zero, (s, seen)))(stream)
+    return np.asarray(lv), np.asarray(t0), np.asarray(t1)
+
+
+def _steady(n=40, level=1.4, wiggle=0.004, steps=3):
+    t = np.arange(n)[:, None] + np.arange(steps)[None]
+    return level + wiggle * np.sin(1.7 * t)  # a steady stream with a small, irregular wiggle
+
+
+def test_online_steady_stream_settles_at_w0():
+    lv, t0, t1 = _online_levels(_steady())
+    assert np.all(lv[0] == 0)  # the first frame has no statistics: no repeat, the next frame at w0
+    assert np.all(lv[10:] == 0)
+    assert np.all(t0[-1] <= t1[-1]) and np.all(t1[-1] < 1.4 - 0.004)
+    # the decisions are the same for a stream shifted by a constant (another clutter, body or rig)
+    np.testing.assert_array_equal(_online_levels(_steady() + 0.25)[0], lv)
+
+
+def test_online_sudden_drop_repeats_at_w1_then_w2():
+    q = _steady()
+    _, t0, t1 = _online_levels(q)
+    tau1 = float(t1[-1, 0])
+    # after the steady stream a frame's step falls well below what the run usually reaches: the §6.1 loop
+    # searches it again at w1, then at w2
+    drop = 1.4 - 10 * ONLINE.floor
+    best, reps = _repeat_with(2.0 - np.array([drop, drop, drop]), tau1)
+    assert reps == 2 and int(best.evaluations) == 10 + 20 + 30
+    # ... and the next frame of that step starts at w2 (Fig. 2: below τ0)
+    stream = np.concatenate([q, np.full((1, 3), drop)])
+    assert np.all(_online_levels(stream)[0][-1] == 2)
+    # a smaller dip (between τ0 and τ1) starts the next frame at w1
+    mid = (float(t0[-1, 0]) + tau1) / 2
+    assert _online_levels(np.concatenate([q, np.full((1, 3), mid)]))[0][-1, 0] == 1
+
+
+def _repeat_with(fitness_by_level, tau1):
+    run = jax.jit(
+        lambda: adaptive.search_with_repeats(
+            _toy_search(fitness_by_level), jnp.zeros(2), jnp.int32(0), jnp.float32(tau1), jax.random.key(0)
+        )
+    )
+    best, reps = run()
+    return best, int(reps)
+
+
+def test_online_statistics_are_robust_to_one_outlier_and_follow_a_lasting_change():
+    q = _steady(steps=1)
+    one = np.concatenate([q, [[0.5]], _steady(10, steps=1)])  # one lost frame, then back to normal
+    lv, _, t1 = _online_levels(one)
+    assert lv[len(q), 0] == 2  # the outlier itself: bad
+    assert np.all(lv[len(q) + 2 :, 0] == 0)  # back at w0 at once: the outlier hardly moved the statistics
+    assert abs(float(t1[len(q) + 1, 0]) - float(t1[len(q) - 1, 0])) < 0.01
+    shifted = np.concatenate([q, _steady(40, level=1.3, steps=1)])  # the quality level drops for good
+    lv, _, _ = _online_levels(shifted)
+    assert lv[len(q), 0] == 2 and np.all(lv[-10:, 0] == 0)  # noticed, then learned as the new normal
+
+
+def test_online_params_are_checked():
+    with pytest.raises(ValueError, match="k1 <= k0"):
+        adaptive.OnlineParams.create(k1=2.0, k0=1.0)
+    with pytest.raises(ValueError, match="rate"):
+        adaptive.OnlineParams.create(rate=0.0)

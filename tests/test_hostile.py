@@ -64,7 +64,7 @@ class Env:
 
 def _fake_record(trials: int, pose: np.ndarray):
     """A FrameRecord-shaped tuple of numpy arrays (leading trial axis), field by field."""
-    from apsojax.track import FrameRecord
+    from apsojax.track import FrameRecord, Memory
 
     def field(name):
         if name == "pose":
@@ -77,6 +77,12 @@ def _fake_record(trials: int, pose: np.ndarray):
             return np.full((trials,), 7321, np.int32)
         if name == "quality":
             return np.full((trials, 12), 1.5, np.float32)
+        if name in ("lost", "recovered"):
+            return np.zeros((trials,), bool)
+        if name == "fitness_z":
+            return np.zeros((trials,), np.float32)
+        if name == "memory":
+            return np.zeros((trials, Memory.zeros(12).flat().shape[0]), np.float32)
         return np.zeros((trials, 12), np.int32)
 
     return FrameRecord(*(field(f) for f in FrameRecord._fields))

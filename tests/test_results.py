@@ -36,6 +36,10 @@ def run():
                 evaluations=np.array([100, 200, 300 + f], np.int32),
                 result=np.array([[0, 1], [0, 0], [1, 1]]) * (f % 2),
                 next_level=np.full((3, 2), (f + 1) % 3, np.int32),
+                lost=np.array([f == 1, f >= 2, False]),
+                recovered=np.array([f == 1, f == 3, False]),
+                fitness_z=rng.normal(size=3).astype(np.float32),
+                memory=rng.normal(size=(3, 5)).astype(np.float32),
             )
         )
     return records, TrackResult.from_records(records, SECONDS, FRAMES), truth
@@ -58,6 +62,8 @@ def test_summary_names_its_spreads(run):
     assert s["evaluations_per_frame"] == pytest.approx((400 + 800 + 4 * 300 + 6) / 12)
     assert s["repeats_per_frame"] == pytest.approx((1 + 0 + 3) * (0 + 1 + 2 + 3) / 12)
     assert s["truncated_per_frame"] == pytest.approx((1 + 0 + 2) * 2 / 12)  # frames 12 and 14
+    assert s["frames_lost"] == pytest.approx((1 + 2 + 0) / 3) and s["frames_recovered"] == pytest.approx(2 / 3)
+    assert [r["frames_lost"] for r in s["per_trial"]] == [1, 2, 0]
     assert s["seconds_per_frame"] == 2.0 and s["first_frame_seconds"] == 9.0 and s["tracking_seconds"] == 15.0
     rows = s["per_trial"]
     assert [r["trial"] for r in rows] == [0, 1, 2]

@@ -179,3 +179,50 @@ def test_a_search_cut_short_shows_in_the_record(example_seq, frames):
 
     np.testing.assert_array_equal(np.asarray(rec.result), RESULTS.max_iterations_reached)
     assert int(rec.evaluations[0]) == STEPS * N * 21 + 1
+
+
+def _jump(states, dx):
+    """The body jumps ``dx`` mm along x between two frames: from the tracker's side, its estimates are off by it."""
+    import equinox as eqx
+
+    move = lambda p: p.at[:, 0].add(dx)  # noqa: E731
+    return eqx.tree_at(lambda s: (s.pose, s.previous), states, (move(states.pose), move(states.previous)))
+
+
+def test_lost_track_is_detected_and_re_acquired_after_a_300_mm_jump(example_seq, example_gt_poses):
+    """Three frames tracked, then the body 300 mm away from the estimate. HPSO (no repeats, its search reaches
+    ±200 mm): the frame is flagged lost in every trial and the recovery pass re-acquires the body within 3
+    frames; without the lost-track test (lost_k = inf: the same program) it stays lost. APSO re-acquires it
+    within 3 frames too. Nothing recompiles from frame to frame."""
+    import equinox as eqx
+
+    obs = [_tracker(example_seq, "hpso").observations(example_seq, f) for f in range(1, 7)]
+    truth = np.asarray(example_seq.ground_truth)
+
+    def run(tr):
+        s = tr.init(example_gt_poses[0], n_trials=2, seed=1)
+        for o in obs[:3]:
+            s, _ = tr.step(s, o)
+        s, recs = _jump(s, 300.0), []
+        for o in obs[3:]:
+            s, rec = tr.step(s, o)
+            recs.append(rec)
+        err = [np.linalg.norm(np.asarray(r.joints) - truth[4 + i], axis=-1).mean(-1) for i, r in enumerate(recs)]
+        return np.stack(err), recs  # err: (3 frames, 2 trials)
+
+    hpso, apso = _tracker(example_seq, "hpso"), _tracker(example_seq, "apso")
+    with count_compiles() as counts:
+        err, recs = run(hpso)
+        assert np.all(np.asarray(recs[0].lost))  # the jump's frame is flagged in every trial ...
+        assert np.all(np.any([np.asarray(r.recovered) for r in recs], axis=0))  # ... and re-acquired
+        assert np.all(err[-1] < 60.0)  # every trial back on the body within 3 frames
+        # a recovery pass costs a bounded extra: one more A = 2 pass and the hypotheses
+        ev = np.asarray(recs[0].evaluations)
+        np.testing.assert_array_equal(ev, 2 * (STEPS * N * 61 + 1) + 9)
+        hpso.params = eqx.tree_at(lambda p: p.lost_k, hpso.params, jnp.float32(jnp.inf))
+        blind, recs = run(hpso)
+        assert not np.any([np.asarray(r.lost) for r in recs])
+        assert np.all(blind[-1] > 150.0)  # the search alone does not find it
+        err, recs = run(apso)
+        assert np.all(err[-1] < 60.0)
+    assert frame_compiles(counts) <= 2  # (each configuration compiled once, if no other test compiled it before)

@@ -13,7 +13,10 @@ tracker:                      # static choices: changing one recompiles the fram
   n_particles: 10             # swarm size of every hierarchical step (paper §7: 10)
   flat_particles: 120         # swarm size of the flat pso baseline (ours: 120 gives HPSO's evaluations per frame)
   scoring: placed             # segments a step scores: placed (those placed so far; ours) | whole (every segment, the paper's)
-  predict: none               # swarm centre: none (last frame's estimate, the paper's) | velocity (constant-velocity prediction)
+  predict: none               # swarm centre: none (last frame's estimate, the paper's) | velocity (constant velocity) |
+                              # damped (velocity x hpso.damping) | ar (per-DOF AR(1) velocity model fitted online; ours, §8)
+  anchor: centroid            # root position: centroid (moves with the triangulated silhouette centroid; ours) | none (with predict)
+  recover: true               # lost-track test (whole-body fitness vs its running statistics) and one recovery pass (ours)
   max_iterations: 200         # static cap on PSO moves per search (ours; the schedule itself stops at 60 for A = 2)
   partial: true               # evaluate per particle only the segments a step moves (same values, ~2.5x faster; 2d sampler)
 
@@ -35,14 +38,28 @@ apso:                         # the adaptive scheme (§6)
   w0: 0.5                     # starting inertia after a good estimate, quality >= tau1 (paper §7: 0.5)
   w1: 1.2                     # after an average one, tau0 <= quality < tau1 (paper: 1.2)
   w2: 2.0                     # after a bad one, quality < tau0 (paper: 2.0); w0 < w1 < w2
-  thresholds: null            # a thresholds YAML (`apsojax thresholds SEQ --out FILE`, §6.2) or null: the bundled ones
-                              # derived from the example walk for this fitness.silhouette and tracker.scoring
+  rule: online                # tau0/tau1: online (from running statistics of the run's own step qualities, no ground
+                              # truth; ours) | fixed (§6.2: from a sequence's ground truth, the file below)
+  thresholds: null            # rule fixed: a thresholds YAML (`apsojax thresholds SEQ --out FILE`, §6.2) or null: the
+                              # bundled ones derived from the example walk for this fitness.silhouette and tracker.scoring
+  online_rate: 0.2            # rule online: weight of a new frame in the running mean / mean absolute deviation d
+  online_k1: 2.0              # tau1 = running mean - online_k1 * d
+  online_k0: 4.0              # tau0 = running mean - online_k0 * d (online_k1 <= online_k0)
+  online_floor: 0.002         # least d (quality units); also the lost-track test's
+  online_prior: 0.01          # d after the first frame
+  online_clip: 3.0            # a new value enters the statistics clipped to mean +- online_clip * d (robust update)
 
 hpso:                         # HPSO (§5) and the flat pso baseline
   inertia: 2.0                # starting inertia A (paper: 2, i.e. 60 moves per step, the swarm visits the whole range)
   range_scale: 1.0            # multiplies every step's search half-range (ours; 1 = the ranges in apsojax.hierarchy)
   bound_factor: 2.0           # search bounds = joint limits ∩ centre ± bound_factor × the initial box (ours; .inf:
                               # the joint limits alone, the paper's; 2 stops 1 in 20 HPSO runs flipping an arm)
+  damping: 0.5                # tracker.predict damped: centre = last estimate + damping * last velocity (every method)
+  motion_rate: 0.3            # weight of a new frame in the AR fit and in the per-DOF prediction-error average
+  box_growth: 2.0             # a DOF's search box is at least box_growth * its recent prediction error (0: off; ours)
+  box_cap: 2.0                # ... and at most box_cap * its A = 2 box
+  lost_k: 4.0                 # lost: whole-body fitness > running mean + lost_k * d (.inf: never; tracker.recover)
+  recover_scale: 2.0          # the recovery pass searches every step at A = 2 with boxes x recover_scale
 
 observe:                      # image cues (host side, OpenCV): see apsojax.observe.ObserveConfig; grey levels 0..255, sizes in px
   correct_exposure: true      # fit and undo a global frame ≈ gain * plate + offset change before differencing
