@@ -505,6 +505,17 @@ def _build(
             f"{where('hpso.inertia')}: hpso.inertia must be above pso.inertia_stop "
             f"({p['inertia_stop']:g}); got {h['inertia']:g}"
         )
+    # NOTE: a thresholds file is the fixed rule's: naming one selects that rule unless apso.rule says otherwise
+    if a["thresholds"] is not None and "apso.rule" not in origin:
+        a["rule"] = "fixed"
+    if (
+        a["thresholds"] is not None
+        and a["rule"] == "online"
+        and origin.get("apso.thresholds") == origin.get("apso.rule")
+    ):
+        raise ConfigError(
+            f"{where('apso.thresholds')}: apso.thresholds is read by apso.rule: fixed only, and apso.rule is online"
+        )
     if a["online_k1"] > a["online_k0"]:
         raise ConfigError(
             f"{where('apso.online_k1')}: apso.online_k1 <= apso.online_k0 is required (tau0 <= tau1), got "

@@ -54,9 +54,15 @@ def test_params_is_the_one_mapping_to_tracker_params(tmp_path):
     cfg = RunConfig(tracking=TrackerConfig(scoring="whole"))  # as the Tracker builds it: other sections default
     p = cfg.params(12)
     np.testing.assert_allclose(np.asarray(p.levels), [adaptive.W0, adaptive.W1, adaptive.W2])
+    assert bool(p.online) and np.all(np.isneginf(np.asarray(p.tau1)))  # the online rule: no fixed thresholds
+    assert float(p.stats.k1) == cfg.apso.online_k1 and float(p.lost_k) == cfg.hpso.lost_k
+    p = dataclasses.replace(cfg, apso=dataclasses.replace(cfg.apso, rule="fixed")).params(12)  # §6.2: bundled
+    assert not bool(p.online)
     np.testing.assert_allclose(np.asarray(p.tau1), default_thresholds("symmetric", "whole").tau1, rtol=1e-6)
     assert float(p.hpso_inertia) == 2.0 and float(p.bound_factor) == 2.0 and float(p.pso.c1) == 2.0
-    np.testing.assert_allclose(np.asarray(cfg.params(12, thresholds=th).tau0), th.tau0, rtol=1e-6)  # given wins
+    given = cfg.params(12, thresholds=th)  # given thresholds win, with the fixed rule
+    np.testing.assert_allclose(np.asarray(given.tau0), th.tau0, rtol=1e-6)
+    assert not bool(given.online)
     hp = load_config(None, {"tracker.method": "hpso", "hpso.inertia": 1.5, "pso.c2": 1.0}).params(12, thresholds=th)
     assert np.all(np.isneginf(np.asarray(hp.tau0))) and float(hp.hpso_inertia) == 1.5 and float(hp.pso.c2) == 1.0
 

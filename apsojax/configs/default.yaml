@@ -13,8 +13,7 @@ tracker:                      # static choices: changing one recompiles the fram
   n_particles: 10             # swarm size of every hierarchical step (paper §7: 10)
   flat_particles: 120         # swarm size of the flat pso baseline (ours: 120 gives HPSO's evaluations per frame)
   scoring: placed             # segments a step scores: placed (those placed so far; ours) | whole (every segment, the paper's)
-  predict: none               # swarm centre: none (last frame's estimate, the paper's) | velocity (constant velocity) |
-                              # damped (velocity x hpso.damping) | ar (per-DOF AR(1) velocity model fitted online; ours, §8)
+  predict: none               # swarm centre: none (last estimate; the paper's) | velocity | damped (x hpso.damping) | ar (AR(1) fitted online, §8)
   anchor: centroid            # root position: centroid (moves with the triangulated silhouette centroid; ours) | none (with predict)
   recover: true               # lost-track test (whole-body fitness vs its running statistics) and one recovery pass (ours)
   max_iterations: 200         # static cap on PSO moves per search (ours; the schedule itself stops at 60 for A = 2)
@@ -38,9 +37,9 @@ apso:                         # the adaptive scheme (§6)
   w0: 0.5                     # starting inertia after a good estimate, quality >= tau1 (paper §7: 0.5)
   w1: 1.2                     # after an average one, tau0 <= quality < tau1 (paper: 1.2)
   w2: 2.0                     # after a bad one, quality < tau0 (paper: 2.0); w0 < w1 < w2
-  rule: online                # tau0/tau1: online (from running statistics of the run's own step qualities, no ground
-                              # truth; ours) | fixed (§6.2: from a sequence's ground truth, the file below)
-  thresholds: null            # rule fixed: a thresholds YAML (`apsojax thresholds SEQ --out FILE`, §6.2) or null: the
+  rule: online                # tau0/tau1: online (running statistics of the run's own qualities; ours) | fixed (§6.2, below)
+                              # online needs no ground truth: tau1 = mean - online_k1 * d, tau0 = mean - online_k0 * d
+  thresholds: null            # rule fixed (naming a file selects it): a thresholds YAML (`apsojax thresholds SEQ --out FILE`, §6.2) or null: the
                               # bundled ones derived from the example walk for this fitness.silhouette and tracker.scoring
   online_rate: 0.2            # rule online: weight of a new frame in the running mean / mean absolute deviation d
   online_k1: 2.0              # tau1 = running mean - online_k1 * d
