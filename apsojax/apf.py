@@ -170,5 +170,9 @@ def apf_frame(
         jnp.zeros((steps,), jnp.int32),
         state.level,
         view_weights(problem.observations) > 0,
+        jnp.bool_(False),  # no lost-track test or recovery pass in the APF baseline
+        jnp.bool_(False),
+        jnp.float32(0.0),
+        state.memory.flat(),  # the running statistics pass through unchanged
     )
-    return TrackState(pose, state.pose, state.level, state.key, state.frame + 1), record
+    return TrackState(pose, state.pose, state.level, state.key, state.frame + 1, state.memory), record

@@ -467,7 +467,7 @@ def global_search(
     of fitness evaluations.
     """
     from .adaptive import TOP_LEVEL
-    from .track import TrackerConfig, TrackState
+    from .track import Memory, TrackerConfig, TrackState
 
     tracking = TrackerConfig() if tracking is None else tracking
     tracking = dataclasses.replace(tracking, method="hpso", n_particles=int(particles))
@@ -479,7 +479,12 @@ def global_search(
     keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(S * R))
     n = S * R
     states = TrackState(
-        pose0, pose0, jnp.full((n, hier.n_steps), TOP_LEVEL, jnp.int32), keys, jnp.zeros((n,), jnp.int32)
+        pose0,
+        pose0,
+        jnp.full((n, hier.n_steps), TOP_LEVEL, jnp.int32),
+        keys,
+        jnp.zeros((n,), jnp.int32),
+        jax.tree.map(lambda a: jnp.broadcast_to(a, (n, *a.shape)), Memory.zeros(hier.n_steps)),
     )
     evals = 0
     rec = None
