@@ -23,6 +23,7 @@ from apsojax import FrameRecord
 from apsojax.body import BodyDims
 from apsojax.config import load_config
 from apsojax.results import RunWriter, git_commit, machine, read_run
+from apsojax.track import Memory
 
 STEPS = 12
 
@@ -39,6 +40,10 @@ def record(rng, trials: int, truth) -> FrameRecord:
         result=rng.integers(0, 2, (trials, STEPS)).astype(np.int32),
         next_level=rng.integers(0, 3, (trials, STEPS)).astype(np.int32),
         views=np.ones((trials, 4), bool),
+        lost=np.zeros(trials, bool),
+        recovered=np.zeros(trials, bool),
+        fitness_z=rng.normal(size=trials).astype(np.float32),
+        memory=rng.normal(size=(trials, Memory.zeros(STEPS).flat().shape[0])).astype(np.float32),
     )
 
 

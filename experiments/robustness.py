@@ -17,9 +17,9 @@ per-frame error to `--json` (default: beside `--out`, `.json`).
 
 # NOTE: the variants are data (`VARIANTS`: name -> `RunConfig` overrides, dotted keys as in a config YAML, on top
 # of `--config`), so a new method or rule is one line there or a `--variant NAME KEY=VALUE ...` on the command
-# line. Issue 9's APSO with the new thresholds and the APF baseline are added that way once their branches are
-# merged; until then `apso_6.2` is the default APSO, whose τ0/τ1 are the bundled §6.2 ones (derived from the
-# example walk's ground truth and reused everywhere, as the paper reuses the Lee walk's).
+# line. `apso_6.2` and `hpso_paper` are the paper's methods (the bundled §6.2 thresholds, derived from the example
+# walk's ground truth and reused everywhere as the paper reuses the Lee walk's; no root anchor, box growth or
+# recovery); `apso` and `hpso` are the library's defaults.
 """
 
 from __future__ import annotations
@@ -53,12 +53,14 @@ LEAD_IN = 10  # frames before a `peak_in` window's fastest frame
 EXAMPLE_MASKS = Path("/work/shared/data/example_walk_truth/silhouettes")
 
 # name -> RunConfig overrides (dotted keys of a config YAML). One line per variant.
+_PAPER = {"tracker.anchor": "none", "tracker.recover": False, "hpso.box_growth": 0.0}  # no extras of ours
 VARIANTS: dict[str, dict] = {
-    "hpso": {"tracker.method": "hpso"},
-    "apso_6.2": {"tracker.method": "apso"},  # the bundled §6.2 thresholds; pin that rule here once it is not default
-    "pso": {"tracker.method": "pso"},
-    # "apso": {"tracker.method": "apso", ...},  # issue 9 item 1: the online thresholds (branch `robust`)
-    # "apf": {"tracker.method": "apf"},         # issue 9 item 4: annealed particle filter (apf.py)
+    "hpso": {"tracker.method": "hpso"},  # Table 2, A = 2, with the library's defaults (anchor, growth, recovery)
+    "hpso_paper": {"tracker.method": "hpso", **_PAPER},  # §5 as the paper has it
+    "apso": {"tracker.method": "apso"},  # the default: online thresholds (issue 9 item 1) and the extras
+    "apso_6.2": {"tracker.method": "apso", "apso.rule": "fixed", **_PAPER},  # §6 with the bundled §6.2 thresholds
+    "apf": {"tracker.method": "apf"},  # annealed particle filter, HPSO's evaluations per frame (apsojax.apf)
+    "pso": {"tracker.method": "pso"},  # flat 31-D PSO, HPSO's evaluations per frame
 }
 BASELINE = "hpso"  # differences are (every variant whose name starts with "apso") − this
 
