@@ -149,7 +149,8 @@ class Tracker:
     - `dims`: the subject's `BodyDims` (see :meth:`for_sequence` to estimate them from a sequence).
     - `config`: `TrackerConfig` (static choices).
     - `hierarchy`: the steps (`Hierarchy`); default: the method's (Table 2 with the config's scoring, or the
-      flat 31-D step for ``"pso"``). A user-defined hierarchy needs its own thresholds for APSO.
+      flat 31-D step for ``"pso"``). A user-defined hierarchy needs its own thresholds for APSO's fixed (§6.2) rule,
+      not for the online rule (the default).
     - `thresholds`: APSO's τ0/τ1 (`adaptive.Thresholds`); default: the bundled ones for this configuration.
     - `observe_config`: image-cue settings (`observe.ObserveConfig`).
     - `params`: `TrackerParams`, overriding `thresholds`; default: the configuration file's defaults

@@ -43,7 +43,7 @@ def test_a_four_step_hierarchy_tracks_the_example_end_to_end(example_seq, exampl
         tr = Tracker(
             example_seq.cameras,
             example_tracker.dims,
-            TrackerConfig(method="hpso", fitness=FIT, partial=partial),
+            TrackerConfig(method="hpso", fitness=FIT, partial=partial, recover=False),
             hierarchy=h,
             up=example_seq.up,
         )
@@ -69,10 +69,22 @@ def test_a_four_step_hierarchy_tracks_the_example_end_to_end(example_seq, exampl
     np.testing.assert_array_equal(np.stack([r.pose for _, r in seen], 1), runs[False].poses)
 
 
-def test_apso_with_a_custom_hierarchy_needs_its_own_thresholds(example_seq, example_tracker):
+def test_apso_with_a_custom_hierarchy_needs_its_own_thresholds_only_under_the_fixed_rule(example_seq, example_tracker):
+    from apsojax.adaptive import default_thresholds
+
     h = Hierarchy.build(FOUR_STEPS, "placed")
-    with pytest.raises(ValueError, match="12 steps, but the hierarchy has 4"):
-        Tracker(example_seq.cameras, example_tracker.dims, TrackerConfig(method="apso"), hierarchy=h)
+    # the online rule (default) sets each step's thresholds from the run's own qualities: any hierarchy
+    tr = Tracker(example_seq.cameras, example_tracker.dims, TrackerConfig(method="apso"), hierarchy=h)
+    assert tr.params.tau0.shape == (4,) and bool(tr.params.online)
+    # the fixed §6.2 rule with the bundled 12-step thresholds is refused
+    with pytest.raises(ValueError, match="12 steps,.* the hierarchy has 4"):
+        Tracker(
+            example_seq.cameras,
+            example_tracker.dims,
+            TrackerConfig(method="apso"),
+            hierarchy=h,
+            thresholds=default_thresholds(),
+        )
 
 
 @pytest.mark.parametrize(

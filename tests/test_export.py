@@ -221,7 +221,15 @@ def _record(poses: np.ndarray, joints: np.ndarray, fitness: np.ndarray):
     from apsojax.track import FrameRecord
 
     t = len(poses)
-    other = {"quality": np.full((t, 12), 1.5, np.float32), "evaluations": np.full((t,), 100, np.int32)}
+    other = {
+        "quality": np.full((t, 12), 1.5, np.float32),
+        "evaluations": np.full((t,), 100, np.int32),
+        "views": np.ones((t, 4), bool),
+        "lost": np.zeros((t,), bool),
+        "recovered": np.zeros((t,), bool),
+        "fitness_z": np.zeros((t,), np.float32),
+        "memory": np.zeros((t, 8), np.float32),
+    }
     fields = {"pose": poses, "joints": joints, "fitness": fitness.astype(np.float32), **other}
     return FrameRecord(*(fields.get(k, np.zeros((t, 12), np.int32)) for k in FrameRecord._fields))
 
