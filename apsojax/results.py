@@ -121,6 +121,9 @@ class TrackResult(NamedTuple):
     def from_records(cls, records, seconds, frames) -> "TrackResult":
         """Stack per-frame records (FrameRecords with a leading trial axis, in frame order)."""
         n = len(cls._fields) - 2
+        bad = next((len(r) for r in records if len(r) != n), None)
+        if bad is not None:
+            raise ValueError(f"a frame record has {bad} fields, apsojax.track.FrameRecord has {n}")
         if records:
             cols = [np.stack([np.asarray(r[i]) for r in records], axis=1) for i in range(n)]
         else:

@@ -133,7 +133,9 @@ def test_overlay_run_reads_a_run_directory(scene, tmp_path):
             pose = np.stack([poses[f], poses[f] + 10.0])  # two trials
             joints = np.stack([np.asarray(joint_positions(body, p)) for p in pose])
             ones = np.ones((2, 12), np.int32)
-            w.append(f, (pose, joints, np.zeros(2), ones, ones, ones, np.ones(2, np.int32), 0 * ones, ones), 0.1)
+            rec = (pose, joints, np.zeros(2), ones, ones, ones, np.ones(2, np.int32), 0 * ones, ones)
+            extra = (np.ones((2, 4), bool), np.zeros(2, bool), np.zeros(2, bool), np.zeros(2), np.zeros((2, 8)))
+            w.append(f, rec + extra, 0.1)  # + views, lost, recovered, fitness_z, memory
     files = viz.overlay_run(run, seq, tmp_path / "out", trial=1, mp4=False)
     assert [f.name for f in files] == ["frame_000001.png", "frame_000002.png"]
     (run / "body.yaml").unlink()  # now estimated from the ground truth at the start frame
