@@ -38,7 +38,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from collections.abc import Sequence
@@ -632,21 +631,11 @@ def load_run(run, *, fps: float | None = None, up=None) -> RunExport:
     ``sequence`` (``fps``, ``up``: recorded by ``apsojax track`` since the export came), else from the recorded
     sequence folder's sequence.yaml; :class:`ExportError` (one line naming the file) when none says."""
     from .results import _file, read_run
+    from .runguard import read_run_summary
 
     run = Path(run)
-    if not run.is_dir():
-        raise ExportError(f"{run}: run folder not found (make one with `apsojax track SEQ --out DIR`)")
+    info = read_run_summary(run, ExportError)
     summary = run / "summary.json"
-    if not summary.is_file():
-        raise ExportError(f"{run}: not a run folder of `apsojax track` (no summary.json)")
-    try:
-        info = json.loads(summary.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, ValueError) as e:
-        raise ExportError(f"{summary}: not readable as JSON: {' '.join(str(e).split())}") from None
-    if not isinstance(info, dict) or not isinstance(info.get("frames_written"), int) or "summary" not in info:
-        raise ExportError(f"{summary}: not a run's summary (no valid 'frames_written' / 'summary')")
-    if info["frames_written"] <= 0:
-        raise ExportError(f"{run}: the run has no frames written yet (status: {info.get('status', '?')})")
     res = read_run(run).result
     joints, poses = np.asarray(res.joints), np.asarray(res.poses)
     fitness, frames = np.asarray(res.fitness, np.float64), np.asarray(res.frames)

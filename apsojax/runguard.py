@@ -227,6 +227,29 @@ def check_out_file(out: Path | str, inputs: list[Path], overwrite: bool, *, flag
 # ------------------------------------------------------------------------------------------- run folders
 
 
+def read_run_summary(run: Path | str, error: type[Exception] = RunFolderError) -> dict:
+    """The summary.json of run folder ``run``, checked to be a run's with at least one frame written; raises
+    ``error`` (one line naming the file and the problem) otherwise."""
+    run = Path(run)
+    if not run.is_dir():
+        raise error(f"{run}: run folder not found (make one with `apsojax track SEQ --out DIR`)")
+    summary = run / "summary.json"
+    if not summary.is_file():
+        raise error(f"{run}: not a run folder of `apsojax track` (no summary.json)")
+    try:
+        info = json.loads(summary.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        raise error(f"{summary}: not readable as JSON: {' '.join(str(e).split())}") from None
+    if not isinstance(info, dict):
+        raise error(f"{summary}: expected a JSON object (a run's summary), got {type(info).__name__}")
+    k = info.get("frames_written")
+    if isinstance(k, bool) or not isinstance(k, int) or k < 0 or "summary" not in info:
+        raise error(f"{summary}: not a run's summary (no valid 'frames_written' / 'summary')")
+    if k == 0:
+        raise error(f"{run}: the run has no frames written yet (status: {info.get('status', '?')})")
+    return info
+
+
 def check_run_for_overlay(run: Path | str, seq, trial: int):
     """The run folder ``run`` read back (:func:`apsojax.results.read_run`) and checked for drawing ``trial``
     over ``seq``: summary.json is a run's and names this sequence (path, or name and frame count), the arrays
@@ -237,22 +260,8 @@ def check_run_for_overlay(run: Path | str, seq, trial: int):
     from .results import TrackResult, read_run
 
     run = Path(run)
-    if not run.is_dir():
-        raise RunFolderError(f"{run}: run folder not found (make one with `apsojax track SEQ --out DIR`)")
-    summary = run / "summary.json"
-    if not summary.is_file():
-        raise RunFolderError(f"{run}: not a run folder of `apsojax track` (no summary.json)")
-    try:
-        info = json.loads(summary.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, ValueError) as e:
-        raise RunFolderError(f"{summary}: not readable as JSON: {' '.join(str(e).split())}") from None
-    if not isinstance(info, dict):
-        raise RunFolderError(f"{summary}: expected a JSON object (a run's summary), got {type(info).__name__}")
-    k = info.get("frames_written")
-    if isinstance(k, bool) or not isinstance(k, int) or k < 0 or "summary" not in info:
-        raise RunFolderError(f"{summary}: not a run's summary (no valid 'frames_written' / 'summary')")
-    if k == 0:
-        raise RunFolderError(f"{run}: the run has no frames written yet (status: {info.get('status', '?')})")
+    info = read_run_summary(run)
+    summary, k = run / "summary.json", info["frames_written"]
 
     recorded = info.get("sequence")
     if isinstance(recorded, dict):
