@@ -39,6 +39,7 @@ Errors print one line, ``apsojax: error: ...``, to stderr and exit non-zero.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 import warnings
@@ -1170,6 +1171,38 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def enable_compilation_cache() -> Path | None:
+    """Turn on JAX's persistent compilation cache for the command line; returns its folder (None: off).
+
+    A command compiles the same frame program every time it is run with the same configuration and shapes (tens
+    of seconds on 2 cores); the cache keeps the compiled program on disk, so a second run, or a run of another
+    sequence with the same camera count and image size, starts searching at once. The folder is
+    ``$APSOJAX_XLA_CACHE``, else ``$XDG_CACHE_HOME/apsojax/xla`` (``~/.cache/apsojax/xla``).
+    ``APSOJAX_XLA_CACHE=off`` turns it off; a cache the user set up for JAX
+    (``JAX_COMPILATION_CACHE_DIR``, or ``jax.config`` in a notebook) is left as it is. A folder that cannot be
+    created or written is skipped silently: the cache only ever saves time, results are the same either way.
+    """
+    import jax
+
+    setting = os.environ.get("APSOJAX_XLA_CACHE", "")
+    if setting.lower() in {"off", "0", "no", "false", "none"}:
+        return None
+    if jax.config.jax_compilation_cache_dir:
+        return Path(jax.config.jax_compilation_cache_dir)
+    home = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    folder = Path(setting) if setting else home / "apsojax" / "xla"
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return None
+    if not os.access(folder, os.W_OK | os.X_OK):
+        return None
+    # NOTE: no size cap: JAX's LRU eviction (jax_compilation_cache_max_size) needs the filelock package. A
+    # configuration's programs take a few MB (the example's default run: ~2 MB); the folder can be deleted any time.
+    jax.config.update("jax_compilation_cache_dir", str(folder))
+    return folder
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the command line with ``argv`` (default: ``sys.argv[1:]``); returns the exit status."""
     parser = build_parser()
@@ -1189,6 +1222,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from .observe import LostViewWarning
 
+    enable_compilation_cache()
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("always", LostViewWarning)  # every lost view, as a line of its own

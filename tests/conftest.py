@@ -2,10 +2,26 @@
 
 from __future__ import annotations
 
+import atexit
+import os
+import shutil
+import tempfile
 from pathlib import Path
 
-import jax
-import pytest
+# One persistent XLA compilation cache for the whole session, shared with the subprocesses the tests start
+# (the CLI, resume, sharding, distributed and notebook tests compile the same frame programs again and again:
+# each is compiled once per session instead of once per process). A fresh folder per session, removed at the
+# end, so no test passes on a program compiled by an earlier run. Set before jax is imported (jax reads these
+# variables at import). The compile log the compilation-counting tests read is written on cache hits too.
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    _CACHE = tempfile.mkdtemp(prefix="apsojax-test-xla-cache-")
+    atexit.register(shutil.rmtree, _CACHE, ignore_errors=True)
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
 
 # As optimistix's test conftest: strict dtype promotion, so no test passes on a silent int -> float or
 # float32 -> float64 promotion (warnings are errors too: pyproject's filterwarnings).
@@ -64,3 +80,22 @@ def example_gt_poses(example_seq, example_tracker):
 def example_obs(example_seq, example_tracker):
     """Device observations of every frame of the example (background subtraction)."""
     return [example_tracker.observations(example_seq, f) for f in range(example_seq.n_frames)]
+
+
+# The slowest files first (seconds measured with --durations on 2 cores), so that under pytest-xdist's
+# --dist loadfile (pyproject's addopts) the long ones start at once and the short ones fill in around them.
+_SLOW_FIRST = (
+    "test_sharding.py",
+    "test_notebooks.py",
+    "test_resume.py",
+    "test_initialise.py",
+    "test_distributed.py",
+    "test_track.py",
+    "test_driver.py",
+    "test_cli.py",
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: k for k, name in enumerate(_SLOW_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: the order within a file is kept

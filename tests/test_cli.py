@@ -318,3 +318,39 @@ def test_overlay(run_dir, example_path, tmp_path):
     out = tmp_path / "overlay"
     assert main(["overlay", str(run_dir), "--sequence", str(example_path), "--out", str(out), "--no-mp4"]) == 0
     assert any(out.rglob("*.png"))
+
+
+_CACHE_PROBE = """
+import sys, jax, jax.numpy as jnp
+from apsojax.cli import enable_compilation_cache
+folder = enable_compilation_cache()
+jax.jit(lambda x: jnp.tanh(x @ x).sum())(jnp.ones((64, 64))).block_until_ready()
+print(folder)
+"""
+
+
+@pytest.mark.parametrize("case", ["own", "jax", "off", "unwritable"])
+def test_the_command_line_keeps_compiled_programs_in_a_cache(tmp_path, case):
+    """The CLI's persistent compilation cache: its own folder (``APSOJAX_XLA_CACHE``), the user's JAX setting
+    left alone, off, or skipped where the folder cannot be made."""
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_COMPILATION_CACHE")}
+    env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
+    own, theirs = tmp_path / "own", tmp_path / "theirs"
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    env["APSOJAX_XLA_CACHE"] = {"own": str(own), "jax": str(own), "off": "off", "unwritable": str(blocker / "x")}[case]
+    if case == "jax":
+        env["JAX_COMPILATION_CACHE_DIR"] = str(theirs)
+    run = subprocess.run([sys.executable, "-c", _CACHE_PROBE], env=env, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    printed = run.stdout.strip().splitlines()[-1]
+    if case == "own":
+        assert printed == str(own) and any(own.iterdir())
+    elif case == "jax":
+        assert printed == str(theirs) and any(theirs.iterdir()) and not own.exists()
+    else:
+        assert printed == "None" and not own.exists()
