@@ -4,8 +4,10 @@
 
 Prints markdown tables and the machine (CPU, cores, load average, jax version, device, git commit), writes the
 same markdown to ``--out`` and the scaling curves (section 5) as a PNG next to it (``--out`` with ``.png``).
-``--quick`` (under ~3 minutes on 2 cores) times shorter, runs fewer frames and only 1 and 5 batched trials;
-the full run takes under ~15 minutes on 2 cores. ``--sections`` runs a subset (default: all five).
+``--quick`` (under ~3 minutes on 2 cores for sections 1-5) times shorter, runs fewer frames and only 1 and 5
+batched trials, and section 6 without its 1001-frame run; the full run takes under ~15 minutes on 2 cores for
+sections 1-5, plus section 6's `apsojax track` runs (several minutes). ``--sections`` runs a subset (default:
+all six).
 
 What is measured (all on `apsojax.EXAMPLE`: 4 views, 640×480, body from frame 0's joints, no radius
 calibration):
@@ -25,6 +27,10 @@ calibration):
 5. Scaling of the cost per evaluation (`evaluate`, default fitness) with particles, cameras (rigs sliced or
    repeated from the 4 cameras, observation maps stacked alike), points per view (surface = edge points) and
    image size (maps resized with cv2, K scaled): one curve each, plotted 2×2.
+6. End to end (issue 12, `bench_e2e.py`'s functions): observation ms per frame, the compiled HPSO frame's ms,
+   `apsojax track`'s end-to-end ms per frame, the floor probe's frame, the ratios end to end / compiled
+   (target ≤ 1.15) and end to end / floor (target ≤ 1), and (full run) the cost per frame at frames 10 and
+   1000 of a 1001-frame run.
 
 Timing: every timed number is the median of repeated calls after a warm-up (compiling) call, each call
 followed by `jax.block_until_ready` (`bench_fitness.time_calls`); frame times come from `Tracker.run`, which
@@ -49,6 +55,7 @@ HERE = Path(__file__).resolve().parent
 if str(HERE) not in sys.path:  # the sibling experiment modules, whether run as a script or imported
     sys.path.insert(0, str(HERE))
 
+import bench_e2e  # noqa: E402
 import floor  # noqa: E402
 import numpy_hpso  # noqa: E402
 import pyswarms_hpso  # noqa: E402
@@ -95,11 +102,13 @@ class Settings:
     scale_points: tuple[int, ...] = (125, 250, 500, 1000, 2000)
     scale_sizes: tuple[float, ...] = (0.5, 1.0, 2.0)
     scale_swarm: int = 1000  # swarm of the cameras / points / image-size curves
+    e2e_repeats: int = 2  # section 6: `apsojax track` runs of each length
+    e2e_long: bool = True  # section 6: also the 1001-frame run (cost per frame at frame 10 vs 1000)
 
     @classmethod
     def make(cls, quick: bool) -> "Settings":
         if quick:
-            return cls(True, 0.2, 3, (10, 1000), 720, 3, 4, 1, (1, 5), 3)
+            return cls(True, 0.2, 3, (10, 1000), 720, 3, 4, 1, (1, 5), 3, e2e_repeats=1, e2e_long=False)
         return cls(False, 1.0, 5, (10, 1000), 7200, 5, 12, 3, (1, 5, 32, 128), 4)
 
 
@@ -811,6 +820,32 @@ def plot_scaling(curves: dict, png: Path, W: int, H: int) -> None:
     plt.close(fig)
 
 
+# ------------------------------------------------------------------------------------------- 6. end to end
+
+
+def section_e2e(b: Bench, rep: Report) -> None:
+    """Issue 12's end-to-end line, from `bench_e2e` (its functions, not a copy)."""
+    s = b.s
+    rep(
+        "## 6. End to end (issue 12)",
+        "",
+        "`apsojax track --method hpso --trials 1` as a user runs it (a subprocess: start-up, calibration, "
+        "compilation, observations, search, writing) on the example played forwards and backwards "
+        f"(`bench_e2e.pingpong`); end to end = (t(101 frames) − t(11)) / 90, median of {s.e2e_repeats} run(s) "
+        "of each length; the compiled frame is the median of the same runs' own records; observations timed "
+        "in-process; the floor probe's frame measured in the same section"
+        + (
+            "; the 1001-frame run gives the cost per frame at its start and end."
+            if s.e2e_long
+            else " (`--quick`: no 1001-frame run; `python experiments/bench_e2e.py --long` has it)."
+        ),
+        "",
+    )
+    r = bench_e2e.measure(long=s.e2e_long, repeats=s.e2e_repeats, log=log)
+    rep(*bench_e2e.lines(r), "")
+    rep.data["e2e"] = r
+
+
 # --------------------------------------------------------------------------------------------------- main
 
 
@@ -831,7 +866,7 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="shorter timings, fewer frames and trials (< ~3 min)")
     ap.add_argument("--out", type=Path, default=HERE / "RESULTS_bench.md", help="markdown file (PNG beside it)")
     ap.add_argument("--json", type=Path, default=None, help="also write the raw numbers here")
-    ap.add_argument("--sections", type=int, nargs="+", default=[1, 2, 3, 4, 5], choices=[1, 2, 3, 4, 5])
+    ap.add_argument("--sections", type=int, nargs="+", default=[1, 2, 3, 4, 5, 6], choices=[1, 2, 3, 4, 5, 6])
     a = ap.parse_args(argv)
     s = Settings.make(a.quick)
     t_start = time.perf_counter()
@@ -862,6 +897,7 @@ def main(argv=None) -> int:
         3: lambda: section_side_by_side(b, rep),
         4: lambda: section_batched(b, rep),
         5: lambda: section_scaling(b, rep, png),
+        6: lambda: section_e2e(b, rep),
     }
     for k in sorted(set(a.sections)):
         t0 = time.perf_counter()

@@ -92,47 +92,80 @@ def observation_ms(seq_path: Path, frames: int = 20) -> float:
     return 1e3 * statistics.median(t)
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--long", action="store_true", help="also a 1001-frame run (cost per frame at its end)")
-    ap.add_argument("--repeats", type=int, default=2)
-    args = ap.parse_args()
-    sizes = [11, 101] + ([1001] if args.long else [])
+def measure(long: bool = False, repeats: int = 2, floor_repeats: int = 3, log=None) -> dict:
+    """Every number of the end-to-end line (see the module docstring): ``obs_ms``, ``compiled_ms``, ``e2e_ms``,
+    ``floor_ms``, the two ratios, and with ``long`` the 1000-frame run's costs (``long_*``). ``log``: an
+    optional progress callback (a message per `apsojax track` run)."""
+    sizes = [11, 101] + ([1001] if long else [])
     with tempfile.TemporaryDirectory() as tmp:
         seq = pingpong(Path(apsojax.EXAMPLE), Path(tmp) / "seq", max(sizes))
         walls: dict[int, list[float]] = {n: [] for n in sizes}
         compiled: list[float] = []
         per_frame = {}
-        for r in range(args.repeats):
+        for r in range(repeats):
             for n in sizes:
+                if log is not None:
+                    log(f"end to end: apsojax track, {n} frames (repeat {r + 1} of {repeats})")
                 wall, secs = track(seq, Path(tmp) / f"run_{n}_{r}", n)
                 walls[n].append(wall)
                 compiled += list(secs[1:])
                 per_frame[n] = secs
         obs = observation_ms(seq)
-        fl = floor.measure(repeats=3)["rows"][-1]["frame_ms_7200"]
+        fl = floor.measure(repeats=floor_repeats)["rows"][-1]["frame_ms_7200"]
     w = {n: statistics.median(v) for n, v in walls.items()}
     e2e = 1e3 * (w[101] - w[11]) / 90
     comp = 1e3 * statistics.median(compiled)
-    print(f"Machine: {machine()}; commit {git_commit()}\n")
-    print("| what | ms per frame |")
-    print("|---|---|")
-    print(f"| observations (`Tracker.observations`, 4 views 640×480, in-process median) | {obs:.1f} |")
-    print(f"| compiled HPSO frame (median of the runs' own records) | {comp:.1f} |")
-    print(f"| `apsojax track` end to end, (t(101) − t(11)) / 90, median of {args.repeats} | {e2e:.1f} |")
-    print(f"| floor probe's frame (7200 evaluations × 1000 points × 4 views, all cores) | {fl:.1f} |")
-    print(
-        f"\nend to end / compiled frame = {e2e / comp:.2f} (target ≤ 1.15); end to end / floor = {e2e / fl:.2f} "
-        "(target ≤ 1)"
-    )
-    if args.long:
+    out = {
+        "repeats": repeats,
+        "walls_s": {n: v for n, v in walls.items()},
+        "obs_ms": obs,
+        "compiled_ms": comp,
+        "e2e_ms": e2e,
+        "floor_ms": fl,
+        "e2e_over_compiled": e2e / comp,
+        "e2e_over_floor": e2e / fl,
+    }
+    if long:
         s = per_frame[1001]
-        late = 1e3 * (w[1001] - w[101]) / 900
-        print(
-            f"\n1000-frame run: compiled frame {1e3 * np.median(s[5:15]):.1f} ms at frames 5-15, "
-            f"{1e3 * np.median(s[-10:]):.1f} ms at frames 990-1000; end to end {e2e:.1f} ms per frame over "
-            f"frames 11-100, {late:.1f} ms over frames 101-1000"
+        out.update(
+            long_compiled_ms_start=1e3 * float(np.median(s[5:15])),
+            long_compiled_ms_end=1e3 * float(np.median(s[-10:])),
+            long_e2e_ms_late=1e3 * (w[1001] - w[101]) / 900,
         )
+    return out
+
+
+def lines(r: dict) -> list[str]:
+    """The end-to-end line as markdown: a table, the two ratios and (long runs) the cost at the end."""
+    out = [
+        "| what | ms per frame |",
+        "|---|---|",
+        f"| observations (`Tracker.observations`, 4 views 640×480, in-process median) | {r['obs_ms']:.1f} |",
+        f"| compiled HPSO frame (median of the runs' own records) | {r['compiled_ms']:.1f} |",
+        f"| `apsojax track` end to end, (t(101) − t(11)) / 90, median of {r['repeats']} | {r['e2e_ms']:.1f} |",
+        f"| floor probe's frame (7200 evaluations × 1000 points × 4 views, all cores) | {r['floor_ms']:.1f} |",
+        "",
+        f"end to end / compiled frame = {r['e2e_over_compiled']:.2f} (target ≤ 1.15); end to end / floor = "
+        f"{r['e2e_over_floor']:.2f} (target ≤ 1)",
+    ]
+    if "long_compiled_ms_end" in r:
+        out += [
+            "",
+            f"1000-frame run: compiled frame {r['long_compiled_ms_start']:.1f} ms at frames 5-15, "
+            f"{r['long_compiled_ms_end']:.1f} ms at frames 990-1000; end to end {r['e2e_ms']:.1f} ms per frame over "
+            f"frames 11-100, {r['long_e2e_ms_late']:.1f} ms over frames 101-1000",
+        ]
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--long", action="store_true", help="also a 1001-frame run (cost per frame at its end)")
+    ap.add_argument("--repeats", type=int, default=2)
+    args = ap.parse_args()
+    r = measure(args.long, args.repeats)
+    print(f"Machine: {machine()}; commit {git_commit()}\n")
+    print("\n".join(lines(r)))
     return 0
 
 
