@@ -207,43 +207,10 @@ def _uniforms(key: PRNGKeyArray, iteration: Int[Array, ""], shape: tuple[int, ..
         return jax.random.uniform(jax.random.fold_in(key, iteration), shape, dtype)
     kd = jax.random.key_data(key) if typed else key
     counts = jnp.arange(n, dtype=jnp.uint32) + iteration.astype(jnp.uint32) * jnp.uint32(n)
-    bits = _threefry_2x32(kd[0], kd[1], counts)
+    bits = jax.extend.random.threefry_2x32((kd[0], kd[1]), counts)
     # the 23 high bits as the mantissa of a float in [1, 2), minus 1: `jax.random.uniform`'s own mapping
     u = jax.lax.bitcast_convert_type((bits >> 9) | jnp.uint32(0x3F800000), jnp.float32) - 1.0
     return u.reshape(shape).astype(dtype)
-
-
-_ROTATIONS = ((13, 15, 26, 6), (17, 29, 16, 24))
-
-
-def _threefry_2x32(k0: Array, k1: Array, counts: Array) -> Array:
-    """`jax.extend.random.threefry_2x32((k0, k1), counts)` bit for bit (Salmon et al. 2011, Threefry-2x32, 20
-    rounds), written out in plain uint32 arithmetic.
-
-    # NOTE: on XLA:CPU jax lowers its threefry primitive as a rolled 5-trip while loop (~27 operations a
-    # trip) nested in every swarm move; unrolled here it is one elementwise fusion. The counts are split in
-    # halves as jax does (x0: the first half, x1: the second, an odd count padded with a 0).
-    """
-    n = counts.size
-    flat = counts.reshape(-1).astype(jnp.uint32)
-    if n % 2:
-        flat = jnp.concatenate([flat, jnp.zeros(1, jnp.uint32)])
-    x0, x1 = flat[: flat.size // 2], flat[flat.size // 2 :]
-    k0, k1 = jnp.asarray(k0, jnp.uint32), jnp.asarray(k1, jnp.uint32)
-    ks = (k0, k1, k0 ^ k1 ^ jnp.uint32(0x1BD11BDA))
-
-    def rotl(v, r):
-        return (v << jnp.uint32(r)) | (v >> jnp.uint32(32 - r))
-
-    x0, x1 = x0 + ks[0], x1 + ks[1]
-    for i in range(5):
-        for r in _ROTATIONS[i % 2]:
-            x0 = x0 + x1
-            x1 = rotl(x1, r) ^ x0
-        x0 = x0 + ks[(i + 1) % 3]
-        x1 = x1 + ks[(i + 2) % 3] + jnp.uint32(i + 1)
-    out = jnp.concatenate([x0, x1])
-    return (out[:n] if n % 2 else out).reshape(counts.shape)
 
 
 def _move(state: SwarmState, params: PSOParams, lower: Array, upper: Array, max_moves: int):

@@ -382,16 +382,3 @@ def test_move_randoms_are_uniform_and_a_function_of_key_and_move():
     # other key types take jax.random's own path
     rbg = np.asarray(_uniforms(jax.random.key(0, impl="rbg"), jnp.int32(0), (3, 10, 4), jnp.float32, 60))
     assert rbg.shape == (3, 10, 4) and 0.0 <= rbg.min() and rbg.max() < 1.0
-
-
-@pytest.mark.parametrize("n", [1, 7, 120])
-def test_unrolled_threefry_is_jax_threefry_bit_for_bit(n):
-    """`pso._threefry_2x32` (one fusion on XLA:CPU) gives exactly jax's threefry_2x32 bits, odd counts too, and
-    the hierarchy's moves therefore draw the same numbers as before it."""
-    from apsojax.pso import _threefry_2x32
-
-    kd = jax.random.key_data(jax.random.fold_in(jax.random.key(3), n))
-    counts = jnp.arange(n, dtype=jnp.uint32) * jnp.uint32(2654435761) + jnp.uint32(7)
-    want = np.asarray(jax.extend.random.threefry_2x32((kd[0], kd[1]), counts))
-    np.testing.assert_array_equal(np.asarray(jax.jit(_threefry_2x32)(kd[0], kd[1], counts)), want)
-    assert len(np.unique(want)) == n  # a real hash, not a constant
