@@ -15,7 +15,9 @@ from apsojax.distributed import _pack, _unpack, trial_blocks
 from apsojax.results import TrackResult
 
 SCRIPT = Path(__file__).parent / "scripts" / "two_process.py"
-TIMEOUT_S = 240  # the whole job; each process also bounds its own waits (initialize, heartbeat, shutdown)
+# the whole job (240 s was too short at load ~25: a worker still compiling was killed); each process also bounds
+# its own waits (initialize, heartbeat, shutdown)
+TIMEOUT_S = 600
 FIELDS = [f for f in TrackResult._fields if f != "seconds"]  # the records, exact
 
 
