@@ -66,6 +66,7 @@ __all__ = [
     "format_report",
     "import_capture",
     "match_cameras",
+    "keypoint_person_mask",
     "median_background",
     "read_calibration",
     "reprojection_errors",
@@ -489,6 +490,8 @@ def median_background(
     tolerance: float | None = None,
     min_support: float = 0.5,
     inpaint: bool = True,
+    exclude: np.ndarray | None = None,
+    min_free: int | None = None,
 ) -> Background:
     """The median plate of one camera's sampled frames (T, H, W) uint8 grey, and where it may show the person.
 
@@ -501,23 +504,43 @@ def median_background(
     share of the keypoint skeleton's pixels that background subtraction finds rises from 0.24-0.42 to 0.30-0.59
     per camera, with fewer false pixels away from him). Memory: the samples and a few (H, W) arrays, in row
     strips.
+
+    `exclude` ((T, H, W) bool, optional) marks the samples' pixels known to show the person (e.g.
+    :func:`hull_person_masks`): the median, the noise and the support are then taken over the other samples
+    only; a pixel free in fewer than `min_free` samples (default: 3, or a twentieth of them if more) keeps the
+    plain median and its test (a static bystander, masked in every sample, stays in the plate).
     """
     s = np.asarray(samples) if not isinstance(samples, np.ndarray) else samples
     if s.ndim != 3 or s.dtype != np.uint8 or s.shape[0] == 0:
         raise ValueError(f"samples must be a (T, H, W) uint8 stack with T >= 1, got {s.shape} {s.dtype}")
     T, H, W = s.shape
+    if exclude is not None:
+        exclude = np.asarray(exclude, bool)
+        if exclude.shape != s.shape:
+            raise ValueError(f"exclude must be (T, H, W) like the samples {s.shape}, got {exclude.shape}")
+    n_min = max(3, math.ceil(0.05 * T)) if min_free is None else max(1, int(min_free))
     plate = np.empty((H, W), np.uint8)
+    free = np.full((H, W), T, np.int32)
     strip = max(1, (1 << 22) // max(1, T * W))  # rows per strip: ~4 M samples at a time
     for r in range(0, H, strip):
         plate[r : r + strip] = np.rint(np.median(s[:, r : r + strip], axis=0)).astype(np.uint8)
+        if exclude is not None:
+            plate[r : r + strip], free[r : r + strip] = _masked_median(
+                s[:, r : r + strip], exclude[:, r : r + strip], plate[r : r + strip], n_min
+            )
     step = max(1, int(math.sqrt(H * W / 250_000)))  # the noise from a grid of ~250k pixels per sample
     d = np.abs(s[:, ::step, ::step].astype(np.int16) - plate[None, ::step, ::step].astype(np.int16))
-    noise = max(1.0, 1.4826 * float(np.median(d)))
+    noise = max(1.0, 1.4826 * float(np.median(d if exclude is None else d[~exclude[:, ::step, ::step]])))
     tol = float(tolerance) if tolerance is not None else max(8.0, 4.0 * noise)
     support = np.empty((H, W), np.float32)
     for r in range(0, H, strip):
         d = np.abs(s[:, r : r + strip].astype(np.int16) - plate[None, r : r + strip].astype(np.int16))
-        support[r : r + strip] = (d <= tol).mean(axis=0)
+        if exclude is None:
+            support[r : r + strip] = (d <= tol).mean(axis=0)
+        else:
+            ok = (d <= tol) & ~exclude[:, r : r + strip]
+            f = free[r : r + strip]
+            support[r : r + strip] = np.where(f >= n_min, ok.sum(axis=0) / np.maximum(f, 1), (d <= tol).mean(axis=0))
     raw = np.where(support < min_support, 255, 0).astype(np.uint8)
     k = max(3, round(0.01 * math.hypot(W, H))) | 1
     mask = cv2.morphologyEx(raw, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3)))
@@ -531,6 +554,65 @@ def median_background(
     return Background(filled, plate, support, mask > 0, tol, noise, T)
 
 
+def _masked_median(s: np.ndarray, exclude: np.ndarray, fallback: np.ndarray, n_min: int):
+    """Per-pixel median of the samples `s` (T, h, W) uint8 not `exclude`d, and how many those are; `fallback`
+    where fewer than `n_min`."""
+    T = s.shape[0]
+    v = np.sort(np.where(exclude, np.int16(512), s.astype(np.int16)), axis=0)  # excluded ones sort last
+    free = (T - exclude.sum(axis=0)).astype(np.int32)
+    lo = np.take_along_axis(v, np.maximum(free - 1, 0)[None] // 2, axis=0)[0]
+    hi = np.take_along_axis(v, np.minimum(free // 2, T - 1)[None], axis=0)[0]
+    med = ((lo.astype(np.int32) + hi + 1) // 2).clip(0, 255).astype(np.uint8)
+    return np.where(free >= n_min, med, fallback), free
+
+
+# OpenPose BODY_25 / BODY_25B: limbs drawn as thick lines, the torso as a quadrilateral, the head as a disc
+_SKELETONS = {
+    "BODY_25": ([(2, 3), (3, 4), (5, 6), (6, 7), (9, 10), (10, 11), (12, 13), (13, 14), (2, 5), (9, 12), (1, 8),
+                 (0, 1), (14, 21), (14, 19), (11, 24), (11, 22), (19, 20), (22, 23)],
+                [2, 5, 12, 9], [0, 15, 16, 17, 18]),
+    "BODY_25B": ([(5, 7), (7, 9), (6, 8), (8, 10), (11, 13), (13, 15), (12, 14), (14, 16), (5, 6), (11, 12),
+                  (17, 18), (0, 17), (15, 21), (15, 19), (16, 24), (16, 22), (19, 20), (22, 23)],
+                 [5, 6, 12, 11], [0, 1, 2, 3, 4, 18]),
+}  # fmt: skip
+
+
+def keypoint_person_mask(people: np.ndarray, size: tuple[int, int], *, min_confidence: float = 0.1) -> np.ndarray:
+    """(H, W) bool: where the people of one frame's 2D keypoints ((P, 25, 3) x, y, confidence in the output
+    pixels; BODY_25 or BODY_25B, told apart by :func:`apsojax.initialise._looks_25b`) may be: each person's
+    limbs as lines 0.16 of his keypoints' height thick, his torso and head filled, grown by 1% of the image
+    diagonal.
+
+    # NOTE: a generous mask only costs samples (a pixel needs a few frames free of people); a tight one leaves
+    # the person in the plate. Every detected person is masked; a static bystander is masked in every frame,
+    # so her pixels keep the plain median, which shows her: she stays background.
+    """
+    from .initialise import _looks_25b
+
+    W, H = size
+    m = np.zeros((H, W), np.uint8)
+    people = np.asarray(people, np.float64)
+    if people.size == 0:
+        return m > 0
+    limbs, torso, head = _SKELETONS["BODY_25B" if _looks_25b(people[None]) else "BODY_25"]
+    for kp in people:
+        ok = np.isfinite(kp).all(1) & (kp[:, 2] > min_confidence)
+        if ok.sum() < 2:
+            continue
+        th = max(3, int(round(0.16 * np.ptp(kp[ok, 1]))))
+        pt = lambda j: (int(round(kp[j, 0])), int(round(kp[j, 1])))  # noqa: E731
+        for i, j in limbs:
+            if ok[i] and ok[j]:
+                cv2.line(m, pt(i), pt(j), 1, th)
+        if ok[torso].all():
+            cv2.fillConvexPoly(m, cv2.convexHull(np.array([pt(j) for j in torso], np.int32)), 1)
+        for j in head:
+            if ok[j]:
+                cv2.circle(m, pt(j), th, 1, -1)
+    k = max(3, round(0.01 * math.hypot(W, H))) | 1
+    return cv2.dilate(m, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))) > 0
+
+
 def _fill_holes(mask: np.ndarray, max_area: int) -> np.ndarray:
     n, labels, stats, _ = cv2.connectedComponentsWithStats(cv2.bitwise_not(mask), connectivity=4)
     if n <= 1:
@@ -542,27 +624,31 @@ def _fill_holes(mask: np.ndarray, max_area: int) -> np.ndarray:
     return np.where(hole[labels], 255, mask).astype(np.uint8)
 
 
-def _background_samples(s: _Source, tgt: _Target, n: int, check: bool) -> tuple[list[np.ndarray], int]:
-    """At most `n` frames of `s`, evenly spread over all of it, made output frames by `tgt`; and how many of
-    them fail the letterbox's black-band test (when `check`). A source of unknown length is decoded through,
-    keeping every k-th frame, k doubled (and every other kept frame dropped) whenever 2n are kept."""
+def _background_samples(s: _Source, tgt: _Target, n: int, check: bool) -> tuple[list[np.ndarray], int, list[int]]:
+    """At most `n` frames of `s`, evenly spread over all of it, made output frames by `tgt`; how many of
+    them fail the letterbox's black-band test (when `check`); and their frame indices. A source of unknown
+    length is decoded through, keeping every k-th frame, k doubled (and every other kept frame dropped)
+    whenever 2n are kept."""
     kept: list[np.ndarray] = []
+    index: list[int] = []
     bad = 0
     if s.count is not None:
-        for _, g in s.samples(_sample_indices(s.count, n)):
+        for i, g in s.samples(_sample_indices(s.count, n)):
             bad += check and not _black_bands(g, tgt.fit)
             kept.append(tgt(g))
-        return kept, bad
+            index.append(i)
+        return kept, bad, index
     k, fails = 1, []
     for i, g in enumerate(s.frames(0)):
         if i % k:
             continue
         fails.append(check and not _black_bands(g, tgt.fit))
         kept.append(tgt(g))
+        index.append(i)
         if len(kept) >= 2 * n:
-            kept, fails, k = kept[::2], fails[::2], 2 * k
+            kept, fails, index, k = kept[::2], fails[::2], index[::2], 2 * k
     pick = _sample_indices(len(kept), n)
-    return [kept[i] for i in pick], sum(fails[i] for i in pick)
+    return [kept[i] for i in pick], sum(fails[i] for i in pick), [index[i] for i in pick]
 
 
 def _sample_indices(count: int, n: int) -> list[int]:
@@ -658,6 +744,45 @@ def _frames_arg(frames: Any) -> tuple[int, int | None]:
     return int(a), None if b is None else int(b)
 
 
+def _keypoint_folders(folder: str | Path, cameras: SequenceABC[str]) -> dict[str, Path]:
+    """{camera: its keypoint folder}: the sub-folders of `folder` holding .json files, matched to the camera
+    names like videos to calibration entries (:func:`match_cameras`); every camera needs one."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise CaptureError(f"{folder}: keypoints folder not found (expected DIR/<camera>/*.json, OpenPose)")
+    subs = {p.name: p for p in sorted(folder.iterdir()) if p.is_dir() and any(p.glob("*.json"))}
+    if not subs:
+        raise CaptureError(f"{folder}: no sub-folders with OpenPose .json files (expected DIR/<camera>/*.json)")
+    pairs = {}
+    for cam in cameras:
+        levels = {n: _match_level(n, cam) for n in subs}
+        best = max(levels.values())
+        tied = [n for n, lv in levels.items() if lv == best]
+        if best < 0 or len(tied) > 1:
+            raise CaptureError(f"{folder}: no single keypoint folder for camera {cam!r} (folders: {sorted(subs)})")
+        pairs[cam] = subs[tied[0]]
+    return pairs
+
+
+def _keypoint_masks(folder: Path, index: SequenceABC[int], src: _Source, tgt: _Target, calibrated, canvas):
+    """(T, H, W) bool person masks of one camera's background samples (frames `index`) from its keypoints."""
+    from .reference import ReferenceError, read_openpose, to_calibrated_pixels
+
+    try:
+        frames = read_openpose(folder)
+    except ReferenceError as e:
+        raise CaptureError(str(e)) from None
+    out = np.zeros((len(index), canvas[1], canvas[0]), bool)
+    for k, i in enumerate(index):
+        if i >= len(frames) or len(frames[i]) == 0:
+            continue
+        kp = to_calibrated_pixels(frames[i], src.size, calibrated)
+        kp[..., 0] = (kp[..., 0] + 0.5) * tgt.sx - 0.5 + tgt.box[0]
+        kp[..., 1] = (kp[..., 1] + 0.5) * tgt.sy - 0.5 + tgt.box[1]
+        out[k] = keypoint_person_mask(kp, canvas)
+    return out
+
+
 def import_capture(
     videos_dir: str | Path,
     calibration: str | Path | Calibration,
@@ -673,6 +798,7 @@ def import_capture(
     name: str | None = None,
     background_frames: int = BACKGROUND_FRAMES,
     inpaint: bool = True,
+    keypoints: str | Path | None = None,
 ) -> CaptureImport:
     """Import a multi-camera capture as a sequence folder (DATASET.md) at `out`; returns a `CaptureImport`.
 
@@ -697,6 +823,12 @@ def import_capture(
     - `background_frames`: at most this many frames per camera, evenly spread over the whole capture, make the
       median background.
     - `inpaint`: inpaint the plate where the median is contaminated (:func:`median_background`).
+    - `keypoints`: optional folder of 2D keypoints per camera (OpenPose BODY_25/BODY_25B JSON, one file per
+      frame in name order, in a sub-folder per camera matched by name like the videos: ``cam01/``,
+      ``cam01_json/``): the people they show are left out of the background median
+      (:func:`keypoint_person_mask`), so that a person who stays in the same pixels for most of the capture
+      is not in the plate (on the Pose2Sim demo, tracked from the reference over frames 0-29: 174 mm with the
+      plain median, 89 mm with the person masked out).
     """
     out = Path(out)
     if not (isinstance(scale, int | float) and math.isfinite(scale) and 0 < scale <= 8):
@@ -779,13 +911,15 @@ def import_capture(
 
     from tqdm.auto import tqdm
 
-    # background: a median over samples of the whole capture, per camera
+    # background: a median over samples of the whole capture, per camera (without the people where keypoints)
+    kp_dirs = None if keypoints is None else _keypoint_folders(keypoints, order)
+    masked: list[float] = []
     backgrounds: list[Background] = []
     bar = tqdm(total=len(srcs), desc="background", unit="camera", disable=not progress)
     try:
         for s, tgt in zip(srcs, targets):
             check = tgt.fit.mode == "letterbox" and fit == "auto"
-            stack, bad = _background_samples(s, tgt, background_frames, check)
+            stack, bad, index = _background_samples(s, tgt, background_frames, check)
             if not stack:
                 raise CaptureError(f"{s.path}: no frame could be read for the background")
             if bad > len(stack) // 10:
@@ -793,7 +927,11 @@ def import_capture(
                     f"{s.path}: frame 0 looked like a letterbox, but its bands are not black in {bad} of {len(stack)} "
                     "sampled frames; say how the video was made (--fit stretch, crop or letterbox)"
                 )
-            backgrounds.append(median_background(np.stack(stack), inpaint=inpaint))
+            exclude = None
+            if kp_dirs is not None:
+                exclude = _keypoint_masks(kp_dirs[s.name], index, s, tgt, sizes[order.index(s.name)], canvas)
+                masked.append(float(exclude.mean()))
+            backgrounds.append(median_background(np.stack(stack), inpaint=inpaint, exclude=exclude))
             del stack
             bar.update(1)
     finally:
@@ -846,7 +984,7 @@ def import_capture(
         if last is not None and n_frames < last - first:
             notes.append(f"only {n_frames} of frames {first}:{last} could be read ({'; '.join(ended)})")
         rows = calibration_report(cals)
-        for r, s, c, sz, f_, b in zip(rows, srcs, cals, sizes, fits, backgrounds):
+        for n_, (r, s, c, sz, f_, b) in enumerate(zip(rows, srcs, cals, sizes, fits, backgrounds)):
             r["calibration"] = r["camera"]
             r["camera"] = s.name
             r["size"] = list(sz)
@@ -860,6 +998,8 @@ def import_capture(
                 background_frames=b.frames,
                 background_tolerance=b.tolerance,
             )
+            if masked:
+                r["background_person_masked"] = masked[n_]
         rig_out = {
             "centre": None if rig["centre"] is None else [float(v) for v in rig["centre"]],
             "up": [float(v) for v in rig["up"]],
@@ -872,7 +1012,8 @@ def import_capture(
             cv2.imwrite(str(info / "contaminated" / f"{s.name}.png"), np.where(b.contaminated, 255, 0).astype(np.uint8))
         doc = {"videos": str(Path(videos_dir).resolve()), "calibration": str(calib.path.resolve()),
                "format": calib.format, "scale": float(scale), "frames": [first, first + n_frames], "fps": fps,
-               "fit": fit, "inpaint": bool(inpaint), "rig": rig_out, "cameras": rows, "notes": notes}  # fmt: skip
+               "fit": fit, "inpaint": bool(inpaint), "rig": rig_out, "cameras": rows, "notes": notes,
+               "keypoints": None if keypoints is None else str(Path(keypoints).resolve())}  # fmt: skip
         (info / "report.yaml").write_text(yaml.safe_dump(doc, sort_keys=False, width=120), encoding="utf-8")
         if out.exists():
             out.rmdir()

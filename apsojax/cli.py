@@ -793,6 +793,7 @@ def cmd_import(args) -> int:
         fps=args.fps,
         background_frames=args.background_frames,
         inpaint=args.inpaint,
+        keypoints=args.keypoints,
     )
     print(res.report())
     print(f"Imported {res.sequence!r} in {_fmt_s(time.perf_counter() - t0)}")
@@ -1129,6 +1130,12 @@ def build_parser() -> argparse.ArgumentParser:
         action=argparse.BooleanOptionalAction,
         default=True,
         help="inpaint the background where the median shows the person (default: yes)",
+    )
+    im.add_argument(
+        "--keypoints",
+        metavar="DIR",
+        help="2D keypoints you already have (OpenPose JSON, DIR/<camera>/*.json): the people are left out of "
+        "the background median (recommended when the person stays in place for much of the capture)",
     )
     im.set_defaults(func=cmd_import)
 

@@ -16,6 +16,7 @@ from apsojax.capture import (
     CaptureError,
     calibration_report,
     import_capture,
+    keypoint_person_mask,
     match_cameras,
     median_background,
     read_calibration,
@@ -264,6 +265,91 @@ def test_size_reconciliation_letterbox(two_sizes):
     np.testing.assert_allclose(np.asarray(s2.cameras.K[1]), [[40, 0, 23.5], [0, 40, 15.5], [0, 0, 1]], rtol=1e-6)
     cx, _ = _block_centre(s2.images(0)[0])
     assert abs(cx - ((43.5 + 1 + 0.5) * 0.5 - 0.5)) < 0.5  # frame 0 of the import is the capture's frame 1
+
+
+def _person_keypoints(x0: float, y0: float, h: float) -> np.ndarray:
+    """A BODY_25B skeleton standing at (x0, y0) (top of the head), h pixels tall: (1, 25, 3)."""
+    kp = np.zeros((25, 3))
+    at = {0: (0, 0.06), 5: (-0.12, 0.18), 6: (0.12, 0.18), 7: (-0.15, 0.33), 8: (0.15, 0.33), 9: (-0.16, 0.47),
+          10: (0.16, 0.47), 11: (-0.07, 0.5), 12: (0.07, 0.5), 13: (-0.07, 0.73), 14: (0.07, 0.73), 15: (-0.07, 0.97),
+          16: (0.07, 0.97), 17: (0, 0.17), 18: (0, 0.0)}  # fmt: skip
+    for j, (u, v) in at.items():
+        kp[j] = (x0 + u * h, y0 + v * h, 0.9)
+    return kp[None]
+
+
+def test_keypoint_person_mask_covers_the_skeleton():
+    kp = _person_keypoints(60.0, 10.0, 80.0)
+    m = keypoint_person_mask(kp, (120, 100))
+    assert m.shape == (100, 120) and m.dtype == bool
+    for j in (0, 5, 9, 11, 15, 16, 18):
+        assert m[int(kp[0, j, 1]), int(kp[0, j, 0])]
+    assert m[40, 60] and not m[:, :25].any() and not m[:, 100:].any()  # the torso in, far sides out
+    low = kp.copy()
+    low[0, :, 2] = 0.05  # below the confidence: nobody
+    assert (
+        not keypoint_person_mask(low, (120, 100)).any()
+        and not keypoint_person_mask(np.zeros((0, 25, 3)), (120, 100)).any()
+    )
+
+
+def test_median_background_excludes_a_person_who_stays():
+    rng = np.random.default_rng(1)
+    h, w, T = 48, 64, 20
+    y, x = np.mgrid[0:h, 0:w]
+    scene = 100 + 50 * np.sin(x / 5.0) * np.cos(y / 6.0)
+    scene[4:12, 52:60] = 30.0  # a static bystander
+    frames, exclude = [], np.zeros((T, h, w), bool)
+    for t in range(T):
+        f = scene.copy()
+        x0 = 10 if t < 15 else 30  # stands at x 10..25 for 15 of 20 frames (the median shows him), then moves
+        f[15:40, x0 : x0 + 15] = 200.0
+        exclude[t, 13:42, x0 - 2 : x0 + 17] = True
+        exclude[t, 2:14, 50:62] = True  # the bystander is masked too, in every frame
+        frames.append(np.clip(f + rng.normal(0, 1.5, f.shape), 0, 255).astype(np.uint8))
+    frames = np.stack(frames)
+    plain = median_background(frames)
+    masked = median_background(frames, exclude=exclude)
+    stay = (slice(15, 40), slice(10, 25))
+    assert np.abs(plain.median[stay].astype(int) - 200).mean() < 5  # the plain median shows him
+    assert np.abs(masked.plate[stay] - scene[stay]).max() <= 6 and not masked.contaminated[stay].any()
+    assert (
+        np.abs(masked.plate[4:12, 52:60].astype(int) - 30).max() <= 6
+    )  # never free: the plain median, the bystander kept
+    with pytest.raises(ValueError, match="exclude must be"):
+        median_background(frames, exclude=exclude[:3])
+
+
+def test_import_with_keypoints_masks_the_person(tmp_path):
+    """A person standing still in 8 of 12 frames of two cameras: in the plate without keypoints, not with."""
+    K = np.array([[80.0, 0, 47.5], [0, 80.0, 31.5], [0, 0, 1]])
+    _write_toml(tmp_path / "calib.toml", [("camA", (96, 64), K), ("camB", (96, 64), K)])
+    vids, kps = tmp_path / "videos", tmp_path / "pose"
+    vids.mkdir()
+    y, x = np.mgrid[0:64, 0:96]
+    base = (90 + 40 * np.sin(x / 7.0) * np.cos(y / 9.0)).astype(np.uint8)
+    for cam in ("camA", "camB"):
+        frames = []
+        (kps / f"{cam}_json").mkdir(parents=True)
+        for t in range(12):
+            x0 = 30.0 if t < 8 else 70.0
+            f = base.copy()
+            f[8:56, int(x0) - 6 : int(x0) + 6] = 230
+            frames.append(f)
+            people = [{"pose_keypoints_2d": _person_keypoints(x0, 6.0, 50.0)[0].ravel().tolist()}]
+            (kps / f"{cam}_json" / f"{cam}.{t:04d}.json").write_text(json.dumps({"people": people}))
+        _video(vids / f"{cam}.avi", frames)
+    body = (slice(12, 50), slice(27, 33))
+    plain = load_sequence(import_capture(vids, tmp_path / "calib.toml", tmp_path / "s0", progress=False).sequence.path)
+    res = import_capture(vids, tmp_path / "calib.toml", tmp_path / "s1", progress=False, keypoints=kps)
+    assert plain.backgrounds()[0][body].mean() > 180  # the person is in the plain plate
+    for c in range(2):
+        assert np.abs(res.sequence.backgrounds()[c][body].astype(int) - base[body]).mean() < 12
+        assert 0 < res.cameras[c]["background_person_masked"] < 0.5
+    with pytest.raises(CaptureError, match="no single keypoint folder for camera 'camB'"):
+        (kps / "camB_json").rename(kps / "other")
+        import_capture(vids, tmp_path / "calib.toml", tmp_path / "s2", progress=False, keypoints=kps)
+    assert not (tmp_path / "s2").exists()
 
 
 def test_size_reconciliation_refuses_a_guess(two_sizes):
