@@ -764,6 +764,19 @@ def _keypoint_folders(folder: str | Path, cameras: SequenceABC[str]) -> dict[str
     return pairs
 
 
+def _found_keypoints(videos: Path, cameras: SequenceABC[str]) -> Path | None:
+    """``videos/../pose2d`` or ``videos/../pose`` when it holds a keypoint folder for every camera, else None."""
+    for name in ("pose2d", "pose"):
+        d = videos.resolve().parent / name
+        if d.is_dir():
+            try:
+                _keypoint_folders(d, cameras)
+            except CaptureError:
+                continue
+            return d
+    return None
+
+
 def _keypoint_masks(folder: Path, index: SequenceABC[int], src: _Source, tgt: _Target, calibrated, canvas):
     """(T, H, W) bool person masks of one camera's background samples (frames `index`) from its keypoints."""
     from .reference import ReferenceError, read_openpose, to_calibrated_pixels
@@ -798,7 +811,7 @@ def import_capture(
     name: str | None = None,
     background_frames: int = BACKGROUND_FRAMES,
     inpaint: bool = True,
-    keypoints: str | Path | None = None,
+    keypoints: str | Path | bool | None = None,
 ) -> CaptureImport:
     """Import a multi-camera capture as a sequence folder (DATASET.md) at `out`; returns a `CaptureImport`.
 
@@ -828,7 +841,9 @@ def import_capture(
       ``cam01_json/``): the people they show are left out of the background median
       (:func:`keypoint_person_mask`), so that a person who stays in the same pixels for most of the capture
       is not in the plate (on the Pose2Sim demo, tracked from the reference over frames 0-29: 174 mm with the
-      plain median, 89 mm with the person masked out).
+      plain median, 73 mm with the people masked out). None (default): a Pose2Sim project's own keypoints are
+      used when found beside the videos folder (``../pose2d`` or ``../pose`` with a sub-folder per camera),
+      said in the notes; False: none.
     """
     out = Path(out)
     if not (isinstance(scale, int | float) and math.isfinite(scale) and 0 < scale <= 8):
@@ -912,7 +927,11 @@ def import_capture(
     from tqdm.auto import tqdm
 
     # background: a median over samples of the whole capture, per camera (without the people where keypoints)
-    kp_dirs = None if keypoints is None else _keypoint_folders(keypoints, order)
+    if keypoints is None:  # a Pose2Sim project's layout: videos/ beside pose/ (or pose2d/) of camXX_json/ folders
+        keypoints = _found_keypoints(Path(videos_dir), order)
+        if keypoints is not None:
+            notes.append(f"2D keypoints found in {keypoints} mask the people out of the background (--no-keypoints)")
+    kp_dirs = None if keypoints in (None, False) else _keypoint_folders(keypoints, order)
     masked: list[float] = []
     backgrounds: list[Background] = []
     bar = tqdm(total=len(srcs), desc="background", unit="camera", disable=not progress)
@@ -1013,7 +1032,7 @@ def import_capture(
         doc = {"videos": str(Path(videos_dir).resolve()), "calibration": str(calib.path.resolve()),
                "format": calib.format, "scale": float(scale), "frames": [first, first + n_frames], "fps": fps,
                "fit": fit, "inpaint": bool(inpaint), "rig": rig_out, "cameras": rows, "notes": notes,
-               "keypoints": None if keypoints is None else str(Path(keypoints).resolve())}  # fmt: skip
+               "keypoints": None if keypoints in (None, False) else str(Path(keypoints).resolve())}  # fmt: skip
         (info / "report.yaml").write_text(yaml.safe_dump(doc, sort_keys=False, width=120), encoding="utf-8")
         if out.exists():
             out.rmdir()

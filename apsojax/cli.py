@@ -1131,11 +1131,16 @@ def build_parser() -> argparse.ArgumentParser:
         default=True,
         help="inpaint the background where the median shows the person (default: yes)",
     )
-    im.add_argument(
+    kpg = im.add_mutually_exclusive_group()
+    kpg.add_argument(
         "--keypoints",
         metavar="DIR",
         help="2D keypoints you already have (OpenPose JSON, DIR/<camera>/*.json): the people are left out of "
-        "the background median (recommended when the person stays in place for much of the capture)",
+        "the background median, so a person who stays in place is not in the plate (default: a Pose2Sim "
+        "project's ../pose2d or ../pose beside the videos folder, when it has a folder per camera)",
+    )
+    kpg.add_argument(
+        "--no-keypoints", dest="keypoints", action="store_false", help="do not look for keypoints beside the videos"
     )
     im.set_defaults(func=cmd_import)
 

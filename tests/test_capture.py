@@ -340,12 +340,15 @@ def test_import_with_keypoints_masks_the_person(tmp_path):
             (kps / f"{cam}_json" / f"{cam}.{t:04d}.json").write_text(json.dumps({"people": people}))
         _video(vids / f"{cam}.avi", frames)
     body = (slice(12, 50), slice(27, 33))
-    plain = load_sequence(import_capture(vids, tmp_path / "calib.toml", tmp_path / "s0", progress=False).sequence.path)
+    plain = import_capture(vids, tmp_path / "calib.toml", tmp_path / "s0", progress=False, keypoints=False)
     res = import_capture(vids, tmp_path / "calib.toml", tmp_path / "s1", progress=False, keypoints=kps)
-    assert plain.backgrounds()[0][body].mean() > 180  # the person is in the plain plate
+    found = import_capture(vids, tmp_path / "calib.toml", tmp_path / "s3", progress=False)  # ../pose beside videos
+    assert plain.sequence.backgrounds()[0][body].mean() > 180  # the person is in the plain plate
     for c in range(2):
         assert np.abs(res.sequence.backgrounds()[c][body].astype(int) - base[body]).mean() < 12
         assert 0 < res.cameras[c]["background_person_masked"] < 0.5
+    np.testing.assert_array_equal(found.sequence.backgrounds(), res.sequence.backgrounds())
+    assert any("keypoints found in" in n for n in found.notes) and not any("keypoints" in n for n in plain.notes)
     with pytest.raises(CaptureError, match="no single keypoint folder for camera 'camB'"):
         (kps / "camB_json").rename(kps / "other")
         import_capture(vids, tmp_path / "calib.toml", tmp_path / "s2", progress=False, keypoints=kps)
@@ -488,6 +491,7 @@ def test_background_samples_of_unknown_length(tmp_path):
     src.probe()
     src.count = None  # as a video stream that does not say how long it is: decoded through, every k-th kept
     ident = _Target(_Fit("same", (0, 0, 16, 8), (0, 0, 16, 8)), 1.0, 1.0, (16, 8), (0, 0, 16, 8))
-    kept, bad = _background_samples(src, ident, 5, False)
+    kept, bad, index = _background_samples(src, ident, 5, False)
     values = [int(k[0, 0]) for k in kept]
     assert len(values) == 5 and bad == 0 and values[0] == 0 and values[-1] >= 28 and values == sorted(values)
+    assert index == values  # the frame indices of the samples (frame t is filled with t)
