@@ -433,6 +433,10 @@ def test_cli_import(two_sizes, capsys):
                  "--out", str(root / "x")]) == 1  # fmt: skip
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and "seq: exists" in err[0] and "none.toml: calibration file not found" in err[1]
+    assert main([*args, str(root / "k"), "--keypoints", str(root / "nowhere"), "--no-progress"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "nowhere: keypoints folder not found" in err[0] and not (root / "k").exists()
+    assert main([*args, str(root / "k"), "--no-keypoints", "--no-progress"]) == 0
 
 
 # ------------------------------------------------------------------------------------------------ the real demo
