@@ -841,9 +841,9 @@ def import_capture(
       ``cam01_json/``): the people they show are left out of the background median
       (:func:`keypoint_person_mask`), so that a person who stays in the same pixels for most of the capture
       is not in the plate (on the Pose2Sim demo, tracked from the reference over frames 0-29: 174 mm with the
-      plain median, 73-93 mm with the people masked out, one trial each). None (default): a Pose2Sim project's own keypoints are
-      used when found beside the videos folder (``../pose2d`` or ``../pose`` with a sub-folder per camera),
-      said in the notes; False: none.
+      plain median, 73-93 mm with the people masked out, one trial each). None (default): a Pose2Sim
+      project's own keypoints are used when found beside the videos folder (``../pose2d`` or ``../pose`` with
+      a sub-folder per camera), said in the notes; False: none.
     """
     out = Path(out)
     if not (isinstance(scale, int | float) and math.isfinite(scale) and 0 < scale <= 8):
