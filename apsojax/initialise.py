@@ -657,7 +657,10 @@ def keypoint_seed(seq, keypoints, frame: int, dims: BodyDims, min_confidence: fl
     from .ik import fit_pose
     from .joints import JOINT_NAMES
 
-    kp = read_openpose(keypoints, seq.camera_names, frame) if isinstance(keypoints, (str, Path)) else keypoints
+    if isinstance(keypoints, (str, Path)):
+        kp = _to_sequence_pixels(seq, read_openpose(keypoints, seq.camera_names, frame))
+    else:
+        kp = keypoints
     kp = np.asarray(kp, np.float64)
     if kp.ndim == 3:
         kp = kp[:, None]
@@ -697,6 +700,36 @@ def keypoint_seed(seq, keypoints, frame: int, dims: BodyDims, min_confidence: fl
             J[n] = J[parent] - dims.lengths[length] * up
     joints = np.stack([J[n] for n in JOINT_NAMES]).astype(np.float32)
     return np.asarray(fit_pose(Body.create(dims, up=seq.up), joints).pose, np.float32)
+
+
+def _to_sequence_pixels(seq, kp: np.ndarray) -> np.ndarray:
+    """Keypoints (C, P, K, 3) detected on the source videos of an imported sequence (``capture/report.yaml``)
+    in the sequence's pixels: back to the calibrated frame (resized or letterbox cut, as the import did), then
+    scaled as the import scaled it. A sequence not made by ``apsojax import`` is taken as the detector's frame.
+
+    # NOTE: without this, keypoints detected on the demo's full-resolution videos were compared with
+    # half-resolution images: no joint triangulated, and the keypoint hypothesis silently dropped.
+    """
+    import yaml
+
+    from .reference import to_calibrated_pixels
+
+    report = Path(seq.path) / "capture" / "report.yaml"
+    if not report.is_file():
+        return kp
+    doc = yaml.safe_load(report.read_text(encoding="utf-8"))
+    rows = {r["camera"]: r for r in doc.get("cameras", [])}
+    out = np.array(kp, np.float64, copy=True)
+    for c, cam in enumerate(seq.camera_names):
+        r = rows.get(cam)
+        if r is None or not r.get("source_size") or not r.get("size"):
+            continue
+        (W, H), scale = r["size"], float(doc.get("scale", 1.0))
+        out[c] = to_calibrated_pixels(out[c], r["source_size"], (W, H))
+        sx, sy = max(1, round(W * scale)) / W, max(1, round(H * scale)) / H
+        out[c][..., 0] = (out[c][..., 0] + 0.5) * sx - 0.5
+        out[c][..., 1] = (out[c][..., 1] + 0.5) * sy - 0.5
+    return out
 
 
 def _looks_25b(kp) -> bool:
