@@ -714,8 +714,8 @@ def _to_sequence_pixels(seq, kp: np.ndarray) -> np.ndarray:
 
     from .reference import to_calibrated_pixels
 
-    report = Path(seq.path) / "capture" / "report.yaml"
-    if not report.is_file():
+    report = None if getattr(seq, "path", None) is None else Path(seq.path) / "capture" / "report.yaml"
+    if report is None or not report.is_file():
         return kp
     doc = yaml.safe_load(report.read_text(encoding="utf-8"))
     rows = {r["camera"]: r for r in doc.get("cameras", [])}

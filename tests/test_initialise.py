@@ -150,3 +150,23 @@ def test_keypoint_seed_from_openpose_files(scene, tmp_path):
     assert np.linalg.norm(est - joints, axis=1).mean() < 30.0
     with pytest.raises(ValueError, match="no OpenPose JSON"):
         init.read_openpose(tmp_path, names, frame=3)
+    # keypoints detected on the source videos of an `apsojax import --scale 0.5`: twice the sequence's pixels
+    W, H = (int(v) for v in scene.cams.image_size)
+    kp2 = tmp_path / "full"
+    for cam in names:
+        people = json.loads((tmp_path / cam / "f.0000.json").read_text())["people"]
+        for p in people:
+            a = np.asarray(p["pose_keypoints_2d"]).reshape(25, 3)
+            a[:, :2] = (a[:, :2] + 0.5) * 2.0 - 0.5
+            p["pose_keypoints_2d"] = a.ravel().tolist()
+        (kp2 / cam).mkdir(parents=True)
+        (kp2 / cam / "f.0000.json").write_text(json.dumps({"people": people}))
+    imported = tmp_path / "seq"
+    (imported / "capture").mkdir(parents=True)
+    rows = [{"camera": cam, "source_size": [2 * W, 2 * H], "size": [2 * W, 2 * H]} for cam in names]
+    (imported / "capture" / "report.yaml").write_text(yaml.safe_dump({"scale": 0.5, "cameras": rows}))
+    seq2 = SimpleNamespace(cameras=scene.cams, camera_names=names, up=scene.seq.up, path=imported)
+    est2 = np.asarray(joint_positions(scene.body, init.keypoint_seed(seq2, kp2, 0, scene.dims)))
+    np.testing.assert_allclose(est2, est, atol=1.0)
+    raw = init.keypoint_seed(SimpleNamespace(**{**vars(seq2), "path": tmp_path}), kp2, 0, scene.dims)  # no report
+    assert raw is None or np.linalg.norm(np.asarray(joint_positions(scene.body, raw)) - joints, axis=1).mean() > 200
