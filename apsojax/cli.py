@@ -276,7 +276,7 @@ def _prepare(seq, cfg, *, start: int, init_from_gt: int | None = None, init_pose
     Without ground truth and without ``init_pose`` the first frame is found from the images
     (:func:`apsojax.initialise.initialise`)."""
     gt = seq.ground_truth
-    if keypoints is not None and (gt is not None or init_pose is not None or init_from_gt is not None):
+    if keypoints not in (None, False) and (gt is not None or init_pose is not None or init_from_gt is not None):
         raise CLIError(
             "--keypoints is only used to initialise a sequence without ground truth and without --init-pose", 2
         )
@@ -304,12 +304,32 @@ def _prepare(seq, cfg, *, start: int, init_from_gt: int | None = None, init_pose
     return tracker, tracker.pose_from_ground_truth(seq, frame), f"IK of ground-truth frame {frame}", tracker.dims
 
 
+def _imported_keypoints(seq) -> str | None:
+    """The keypoint folder `apsojax import` masked the people with (``capture/report.yaml``'s ``keypoints``),
+    if the sequence was imported with one and the folder still exists; else None."""
+    import yaml
+
+    report = Path(seq.path) / "capture" / "report.yaml"
+    try:
+        doc = yaml.safe_load(report.read_text(encoding="utf-8"))
+    except (OSError, yaml.YAMLError):
+        return None
+    folder = doc.get("keypoints") if isinstance(doc, dict) else None
+    return str(folder) if isinstance(folder, str) and Path(folder).is_dir() else None
+
+
 def _self_initialise(seq, cfg, *, start: int, keypoints=None):
     """The first frame and body from the images alone (`apsojax.initialise`), said in one line; the tracker
     carries what was done (``tracker.initialisation``) for the run's summary.json."""
     from .initialise import initialise
 
     dims = cfg.body_dims()
+    if keypoints is None:  # those the import used (capture/report.yaml), if still there; --no-keypoints: none
+        keypoints = _imported_keypoints(seq)
+        if keypoints is not None:
+            print(f"{seq.path}: using the 2D keypoints the import used, {keypoints} (--no-keypoints: without)")
+    elif keypoints is False:
+        keypoints = None
     if keypoints is not None and not Path(keypoints).is_dir():
         raise CLIError(f"--keypoints {keypoints}: not a folder (expected DIR/<camera>/*.json, OpenPose)", 2)
     print(
@@ -971,7 +991,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--keypoints",
         metavar="DIR",
         help="optional, for the self-initialisation: OpenPose JSON files per camera (DIR/<camera>/*.json) "
-        "whose triangulation seeds one more hypothesis",
+        "whose triangulation seeds one more hypothesis (default: those `apsojax import` used, if any)",
+    )
+    t.add_argument(
+        "--no-keypoints",
+        dest="keypoints",
+        action="store_false",
+        help="self-initialise without keypoints, even those the import used",
     )
     t.set_defaults(func=cmd_track)
 

@@ -354,3 +354,29 @@ def test_the_command_line_keeps_compiled_programs_in_a_cache(tmp_path, case):
         assert printed == str(theirs) and any(theirs.iterdir()) and not own.exists()
     else:
         assert printed == "None" and not own.exists()
+
+
+def test_track_self_initialises_with_the_keypoints_the_import_used(tmp_path):
+    """`track` without ground truth takes the keypoint folder of capture/report.yaml (if it still exists);
+    --no-keypoints parses to False (then none are used); a report without keypoints, or unreadable, gives None."""
+    from types import SimpleNamespace
+
+    from apsojax.cli import _imported_keypoints, build_parser
+
+    seq = SimpleNamespace(path=tmp_path / "seq")
+    assert _imported_keypoints(seq) is None  # no report
+    (seq.path / "capture").mkdir(parents=True)
+    report = seq.path / "capture" / "report.yaml"
+    kp = tmp_path / "pose2d"
+    report.write_text(yaml.safe_dump({"keypoints": str(kp), "cameras": []}))
+    assert _imported_keypoints(seq) is None  # the folder is gone
+    kp.mkdir()
+    assert _imported_keypoints(seq) == str(kp)
+    report.write_text("keypoints: [unclosed\n")
+    assert _imported_keypoints(seq) is None
+    report.write_text(yaml.safe_dump({"keypoints": None}))
+    assert _imported_keypoints(seq) is None
+    parse = build_parser().parse_args
+    assert parse(["track", "S", "--out", "R"]).keypoints is None
+    assert parse(["track", "S", "--out", "R", "--no-keypoints"]).keypoints is False
+    assert parse(["track", "S", "--out", "R", "--keypoints", "K"]).keypoints == "K"
