@@ -140,6 +140,8 @@ class HPSOSettings:
     box_growth: float = _setting(_CREATE["box_growth"], ge=0)
     box_cap: float = _setting(_CREATE["box_cap"], ge=0)
     lost_k: float = _setting(_CREATE["lost_k"], gt=0, inf=True)
+    lost_floor: float = _setting(_CREATE["lost_floor"], ge=0)
+    lost_warmup: int = _setting(_CREATE["lost_warmup"], ge=1)
     recover_scale: float = _setting(_CREATE["recover_scale"], gt=0)
 
 
@@ -381,6 +383,8 @@ class RunConfig:
             box_growth=self.hpso.box_growth,
             box_cap=self.hpso.box_cap,
             lost_k=self.hpso.lost_k,
+            lost_floor=self.hpso.lost_floor,
+            lost_warmup=self.hpso.lost_warmup,
             recover_scale=self.hpso.recover_scale,
         )
 

@@ -171,6 +171,8 @@ class TrackerParams(eqx.Module):
     box_growth: Float[Array, ""]  # a DOF's box is at least box_growth × its recent prediction error (0: off)
     box_cap: Float[Array, ""]  # ... and at most box_cap × its A = 2 box
     lost_k: Float[Array, ""]  # lost: whole-body fitness > running mean + lost_k × deviation (inf: never)
+    lost_floor: Float[Array, ""]  # ... the deviation at least lost_floor × the running mean (relative floor)
+    lost_warmup: Int[Array, ""]  # ... tested only from the frame with this many frames of statistics behind it
     recover_scale: Float[Array, ""]  # the recovery pass's boxes: × this (A = 2)
 
     @classmethod
@@ -191,7 +193,9 @@ class TrackerParams(eqx.Module):
         motion_rate: float = 0.3,
         box_growth: float = 2.0,
         box_cap: float = 2.0,
-        lost_k: float = 4.0,
+        lost_k: float = 5.0,
+        lost_floor: float = 0.02,
+        lost_warmup: int = 3,
         recover_scale: float = 2.0,
     ) -> "TrackerParams":
         """Without ``thresholds`` (HPSO, PSO) τ0 = τ1 = −inf: a step never repeats. ``rule`` (APSO): ``"fixed"``
@@ -226,6 +230,8 @@ class TrackerParams(eqx.Module):
             box_growth=f(box_growth),
             box_cap=f(box_cap),
             lost_k=f(lost_k),
+            lost_floor=f(lost_floor),
+            lost_warmup=jnp.int32(lost_warmup),
             recover_scale=f(recover_scale),
         )
 
@@ -528,7 +534,15 @@ def track_frame(
         return pose, StepOutputs(*(jnp.concatenate(a) for a in zip(*outs)))
 
     whole = lambda poses: swarm_fitness(m, cams, obs, poses, None, fcfg)  # noqa: E731
-    f_dev = jnp.maximum(mem.fitness.dev, params.stats.floor)
+    # NOTE (the lost-track test's false alarms, issue 9): the deviation of the whole-body fitness is estimated
+    # from the run's own frames, so (a) the test waits `lost_warmup` frames (before, the deviation was the
+    # 0.01 prior or one or two samples, and healthy early frames fired), and (b) the deviation has a floor
+    # relative to the running mean (`lost_floor`; the absolute floor alone lets a steady run's deviation
+    # shrink until float noise and small image changes fire). Measured on healthy tracks (example, walk02,
+    # walk07; HPSO and APSO, 2 trials): the first-pass statistic reached z = 4.0-4.6 on frames of 12-26 mm
+    # error (the fitness *level* rises for several frames with the images), so `lost_k` is 5; the 300 mm jump
+    # of the tests gives z = 8.6-13.8.
+    f_dev = jnp.maximum(jnp.maximum(mem.fitness.dev, params.stats.floor), params.lost_floor * jnp.abs(mem.fitness.mean))
 
     def one_pass(c: _Pass) -> _Pass:
         first = c.i == 0
@@ -555,7 +569,8 @@ def track_frame(
         pose, out = hierarchy_pass(start, levels, scale, c.i * 1000)
         f = whole(pose[None])[0]
         z = jnp.where(seen, (f - mem.fitness.mean) / f_dev, 0.0)
-        is_lost = seen & (z > params.lost_k)
+        tested = state.frame >= params.lost_warmup
+        is_lost = seen & tested & (z > params.lost_k)
         better = first | (f < c.f)
         pick = lambda new, old: jnp.where(better, new, old)  # noqa: E731
         best_f = pick(f, c.f)

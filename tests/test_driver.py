@@ -43,7 +43,7 @@ def test_a_four_step_hierarchy_tracks_the_example_end_to_end(example_seq, exampl
         tr = Tracker(
             example_seq.cameras,
             example_tracker.dims,
-            TrackerConfig(method="hpso", fitness=FIT, partial=partial, recover=False),
+            TrackerConfig(method="hpso", fitness=FIT, partial=partial),
             hierarchy=h,
             up=example_seq.up,
         )

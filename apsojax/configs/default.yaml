@@ -61,7 +61,9 @@ hpso:                         # HPSO (§5) and the flat pso baseline
   motion_rate: 0.3            # weight of a new frame in the AR fit and in the per-DOF prediction-error average
   box_growth: 2.0             # a DOF's search box is at least box_growth * its recent prediction error (0: off; ours)
   box_cap: 2.0                # ... and at most box_cap * its A = 2 box
-  lost_k: 4.0                 # lost: whole-body fitness > running mean + lost_k * d (.inf: never; tracker.recover)
+  lost_k: 5.0                 # lost: whole-body fitness > running mean + lost_k * d (.inf: never; tracker.recover)
+  lost_floor: 0.02            # ... with d at least lost_floor * the running mean fitness (healthy frames drift a few %)
+  lost_warmup: 3              # ... tested only once this many frames have set the running statistics
   recover_scale: 2.0          # the recovery pass searches every step at A = 2 with boxes x recover_scale
 
 apf:                          # the annealed particle filter baseline (Deutscher & Reid 2000; Balan et al. 2005); arrays
