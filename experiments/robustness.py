@@ -5,6 +5,7 @@ every method variant, K trials each, from frame 0's ground truth, with the defau
     python experiments/robustness.py                                  # every sequence and variant, 30 frames, 5 trials
     python experiments/robustness.py --sequences walk02 kick_left --methods hpso apso_6.2 --frames 10 --trials 2
     python experiments/robustness.py --render-only                    # render (and check) the sequences only
+    python experiments/robustness.py --kept-only                      # the report of the results kept so far
     python experiments/robustness.py --variant apso_wide tracker.method=apso hpso.range_scale=1.5
 
 Sequences are rendered once into `--data` (default `experiments/robustness_data/`, git-ignored) and each
@@ -320,6 +321,8 @@ def report(args, argv, seq_rows, results, diffs, total_s, render_s) -> str:
     scale = (
         "RENDERED AND CHECKED ONLY (--render-only): no tracking"
         if args.render_only
+        else f"PARTIAL RUN: {len(args.missing)} (sequence, variant) results missing (listed at the end)"
+        if getattr(args, "missing", None)
         else "FULL RUN"
         if args.frames >= 30 and args.trials >= 5 and set(args.sequences) == set(SEQUENCES)
         else f"SMALL-SCALE RUN ({args.frames} frames, {args.trials} trials, {len(args.sequences)} of "
@@ -495,6 +498,11 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--bootstrap", type=int, default=2000, help="bootstrap resamples")
     ap.add_argument("--render-only", action="store_true", help="render and check the sequences, track nothing")
+    ap.add_argument(
+        "--kept-only",
+        action="store_true",
+        help="report the kept results only (e.g. of runs split over processes); run nothing, list what is missing",
+    )
     ap.add_argument("--fresh", action="store_true", help="ignore kept results (sequences are still reused)")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
@@ -545,6 +553,7 @@ def main(argv=None) -> int:
 
     results: dict[str, dict[str, dict]] = {}
     commit = git_commit()
+    missing: list[str] = []
     if not args.render_only:
         for row in seq_rows:
             if "seq" not in row:
@@ -556,6 +565,9 @@ def main(argv=None) -> int:
                 kept = data / "results" / Path(seq.path).name / f"{m}_{key}.json"
                 if kept.is_file() and not args.fresh:
                     results.setdefault(name, {})[m] = json.loads(kept.read_text())
+                    continue
+                if args.kept_only:
+                    missing.append(f"{name}/{m}")
                     continue
                 _say(f"{name} / {m}: {args.trials} trials x {stop - 1} frames")
                 try:
@@ -575,7 +587,11 @@ def main(argv=None) -> int:
                     )
     diffs = differences(results, [r["name"] for r in seq_rows], args.bootstrap, args.seed)
     total = time.perf_counter() - t_all
+    args.missing = missing
     text = report(args, argv, seq_rows, results, diffs, total, render_s)
+    if missing:
+        text += f"\n**Not run (no kept result at this commit, --kept-only): {', '.join(missing)}.**\n"
+        _say(f"{len(missing)} (sequence, variant) results missing: {', '.join(missing)}")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(text, encoding="utf-8")
     doc = {
@@ -604,6 +620,7 @@ def main(argv=None) -> int:
         ],
         "results": results,
         "differences": diffs,
+        "missing": missing,
         "seconds": total,
     }
     write_json(args.json or args.out.with_suffix(".json"), doc)

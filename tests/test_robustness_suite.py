@@ -67,3 +67,18 @@ def test_differences_per_sequence_and_over_the_suite():
         want = 5.0 if r["quantity"] == "error" else -2000.0
         assert r["difference"] == pytest.approx(want) and lo <= want <= hi
     assert sum(r["sequence"].startswith("suite") for r in rows) == 2
+
+
+def test_kept_only_reports_what_is_kept_and_runs_nothing(tmp_path, capsys):
+    """--kept-only (results of runs split over processes): no tracking; a result not kept at this commit is listed
+    as missing and the report says the run is partial."""
+    out = tmp_path / "r.md"
+    argv = ["--data", str(tmp_path), "--out", str(out), "--sequences", "example", "--methods", "hpso", "apso"]
+    assert suite.main([*argv, "--kept-only", "--no-progress"]) == 0
+    text = out.read_text()
+    assert "PARTIAL RUN: 2 (sequence, variant) results missing" in text and "example/hpso, example/apso" in text
+    import json
+
+    doc = json.loads(out.with_suffix(".json").read_text())
+    assert doc["missing"] == ["example/hpso", "example/apso"] and doc["results"] == {}
+    assert not (tmp_path / "results").exists()  # nothing was tracked
