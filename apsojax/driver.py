@@ -251,7 +251,13 @@ class Tracker:
         from .track import check_pose
 
         check_pose(pose0)  # here, on the host, so the error is not wrapped in a vmap traceback
-        level = 0 if self.config.method == "apso" else adaptive.TOP_LEVEL
+        # NOTE (issue 9): under the online rule the first frame has no statistics, so no repeat can fire in it;
+        # it is searched at w2 (as HPSO) rather than w0: the motion into frame 1 is unknown, and its qualities
+        # seed the running statistics every later threshold is set from. Measured on the run (7 m/s, 2 trials):
+        # starting at w0 left frame 1 62 mm off (HPSO 8 mm) and the run at 33 mm (HPSO 23). The fixed §6.2
+        # rule has its thresholds from the start and keeps the paper's w0.
+        online = self.config.method == "apso" and bool(self.params.online)
+        level = 0 if self.config.method == "apso" and not online else adaptive.TOP_LEVEL
         key = jax.random.key(seed) if key is None else key
         keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(n_trials))
         return jax.vmap(lambda k: init_state(pose0, k, self.hierarchy.n_steps, level))(keys)

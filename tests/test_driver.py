@@ -87,6 +87,21 @@ def test_apso_with_a_custom_hierarchy_needs_its_own_thresholds_only_under_the_fi
         )
 
 
+def test_online_apso_searches_its_first_frame_at_w2_the_fixed_rule_at_w0(example_seq, example_tracker):
+    """Under the online rule the first frame has no statistics (no repeat can fire): it starts at the top level,
+    as HPSO; §6.2's fixed thresholds exist from the start and APSO starts at w0 as the paper's."""
+    from apsojax.adaptive import TOP_LEVEL, default_thresholds
+
+    pose0 = example_tracker.pose_from_ground_truth(example_seq, 0)
+    online = Tracker(example_seq.cameras, example_tracker.dims, TrackerConfig(method="apso"))
+    fixed = Tracker(
+        example_seq.cameras, example_tracker.dims, TrackerConfig(method="apso"), thresholds=default_thresholds()
+    )
+    assert bool(online.params.online) and not bool(fixed.params.online)
+    np.testing.assert_array_equal(np.asarray(online.init(pose0, 2).level), TOP_LEVEL)
+    np.testing.assert_array_equal(np.asarray(fixed.init(pose0, 2).level), 0)
+
+
 @pytest.mark.parametrize(
     "steps, match",
     [
