@@ -67,6 +67,7 @@ __all__ = [
     "import_capture",
     "match_cameras",
     "keypoint_person_mask",
+    "read_import_report",
     "median_background",
     "read_calibration",
     "reprojection_errors",
@@ -742,6 +743,22 @@ def _frames_arg(frames: Any) -> tuple[int, int | None]:
     if a < 0 or (b is not None and b <= a):
         raise CaptureError(f"frames {a}:{b}: need 0 <= A < B")
     return int(a), None if b is None else int(b)
+
+
+def read_import_report(sequence_dir: str | Path) -> dict | None:
+    """The ``capture/report.yaml`` that :func:`import_capture` wrote into a sequence folder, or None when the
+    sequence was not imported (no report); :class:`CaptureError` naming the file when it is unreadable or not
+    a mapping."""
+    report = Path(sequence_dir) / "capture" / "report.yaml"
+    if not report.is_file():
+        return None
+    try:
+        doc = yaml.safe_load(report.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as e:
+        raise CaptureError(f"{report}: not readable as YAML: {' '.join(str(e).split())}") from None
+    if not isinstance(doc, dict):
+        raise CaptureError(f"{report}: expected a mapping (an import report), got {type(doc).__name__}")
+    return doc
 
 
 def _keypoint_folders(folder: str | Path, cameras: SequenceABC[str]) -> dict[str, Path]:

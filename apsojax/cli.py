@@ -307,14 +307,13 @@ def _prepare(seq, cfg, *, start: int, init_from_gt: int | None = None, init_pose
 def _imported_keypoints(seq) -> str | None:
     """The keypoint folder `apsojax import` masked the people with (``capture/report.yaml``'s ``keypoints``),
     if the sequence was imported with one and the folder still exists; else None."""
-    import yaml
+    from .capture import CaptureError, read_import_report
 
-    report = Path(seq.path) / "capture" / "report.yaml"
     try:
-        doc = yaml.safe_load(report.read_text(encoding="utf-8"))
-    except (OSError, yaml.YAMLError):
-        return None
-    folder = doc.get("keypoints") if isinstance(doc, dict) else None
+        doc = read_import_report(seq.path)
+    except CaptureError:
+        return None  # a report this cannot read only means no keypoints are taken from it
+    folder = None if doc is None else doc.get("keypoints")
     return str(folder) if isinstance(folder, str) and Path(folder).is_dir() else None
 
 

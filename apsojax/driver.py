@@ -256,8 +256,8 @@ class Tracker:
         # seed the running statistics every later threshold is set from. Measured on the run (7 m/s, 2 trials):
         # starting at w0 left frame 1 62 mm off (HPSO 8 mm) and the run at 33 mm (HPSO 23). The fixed §6.2
         # rule has its thresholds from the start and keeps the paper's w0.
-        online = self.config.method == "apso" and bool(self.params.online)
-        level = 0 if self.config.method == "apso" and not online else adaptive.TOP_LEVEL
+        fixed_rule = self.config.method == "apso" and not bool(self.params.online)
+        level = 0 if fixed_rule else adaptive.TOP_LEVEL
         key = jax.random.key(seed) if key is None else key
         keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(n_trials))
         return jax.vmap(lambda k: init_state(pose0, k, self.hierarchy.n_steps, level))(keys)

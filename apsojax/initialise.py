@@ -710,14 +710,12 @@ def _to_sequence_pixels(seq, kp: np.ndarray) -> np.ndarray:
     # NOTE: without this, keypoints detected on the demo's full-resolution videos were compared with
     # half-resolution images: no joint triangulated, and the keypoint hypothesis silently dropped.
     """
-    import yaml
-
+    from .capture import read_import_report
     from .reference import to_calibrated_pixels
 
-    report = None if getattr(seq, "path", None) is None else Path(seq.path) / "capture" / "report.yaml"
-    if report is None or not report.is_file():
+    doc = None if getattr(seq, "path", None) is None else read_import_report(seq.path)
+    if doc is None:
         return kp
-    doc = yaml.safe_load(report.read_text(encoding="utf-8"))
     rows = {r["camera"]: r for r in doc.get("cameras", [])}
     out = np.array(kp, np.float64, copy=True)
     for c, cam in enumerate(seq.camera_names):

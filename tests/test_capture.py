@@ -499,3 +499,18 @@ def test_background_samples_of_unknown_length(tmp_path):
     values = [int(k[0, 0]) for k in kept]
     assert len(values) == 5 and bad == 0 and values[0] == 0 and values[-1] >= 28 and values == sorted(values)
     assert index == values  # the frame indices of the samples (frame t is filled with t)
+
+
+def test_the_import_report_is_read_in_one_place(tmp_path):
+    """`read_import_report`: None for a sequence not imported, the mapping, or one line naming the file."""
+    from apsojax.capture import CaptureError, read_import_report
+
+    assert read_import_report(tmp_path) is None
+    (tmp_path / "capture").mkdir()
+    report = tmp_path / "capture" / "report.yaml"
+    report.write_text("scale: 0.5\ncameras: []\n")
+    assert read_import_report(tmp_path) == {"scale": 0.5, "cameras": []}
+    for text in ("scale: [unclosed\n", "- a list\n"):
+        report.write_text(text)
+        with pytest.raises(CaptureError, match="report.yaml"):
+            read_import_report(tmp_path)

@@ -21,13 +21,9 @@ fitness: {silhouette: paper, surface_points: 100, edge_points: 100, coverage_poi
 def _track(example_path, cfg, out, *extra, env=None, seed=3):
     argv = f"track {example_path} --out {out} --method apso --trials 2 --seed {seed} --frames 0:6 --config {cfg}"
     argv = [sys.executable, "-m", "apsojax.cli", *argv.split(), "--no-progress", *extra]
-    # the processes share one persistent compilation cache: the frame program compiles once for all of them
-    cache = {
-        "JAX_COMPILATION_CACHE_DIR": str(cfg.parent / "jax_cache"),
-        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
-        "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0",
-    }
-    return subprocess.run(argv, env={**os.environ, **cache, **(env or {})}, capture_output=True, text=True, timeout=600)
+    # the processes inherit the session's persistent compilation cache (tests/conftest.py): the frame program
+    # compiles once for all of them
+    return subprocess.run(argv, env={**os.environ, **(env or {})}, capture_output=True, text=True, timeout=600)
 
 
 @pytest.fixture(scope="module")
