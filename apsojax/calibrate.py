@@ -8,6 +8,9 @@ perturbations of one joint scored better than the truth in 92 of 780 probes with
 25 with all radii ×1.25). So before tracking, one multiplicative factor per segment group is fitted by PSO
 (this package's own minimiser) to maximise the quality at the initial frame's known pose.
 
+`calibrate_lengths` fits the segment lengths the same way when no ground truth gives them (self-initialisation,
+issue #10 item 3): one factor per group of `LENGTH_GROUPS` and the shoulder drop, at poses found by search.
+
 `resolve_body` is the one place that decides which body a sequence is tracked with.
 """
 
@@ -23,9 +26,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import pso
-from .body import SEGMENT_NAMES, Body, BodyDims, BodyError
+from .body import SEGMENT_NAMES, Body, BodyDims, BodyError, joint_positions
 from .cameras import Cameras
 from .fitness import FitnessConfig, Model, Observations, fitness_one, make_model
+from .joints import JOINT_NAMES
 
 RADIUS_GROUPS: dict[str, tuple[str, ...]] = {
     "trunk": ("pelvis", "torso"),
@@ -107,6 +111,130 @@ def calibrate_radii(
         for r0, r1 in [dims.radii[seg]]
     }
     return Calibration(BodyDims(dims.lengths, radii), scales, 2.0 - float(f0), 2.0 - float(f))
+
+
+LENGTH_GROUPS: dict[str, tuple[str, ...]] = {
+    "legs": ("thigh", "shin"),
+    "torso": ("torso",),
+    "neck_head": ("neck_head",),
+    "upper_arm": ("upper_arm",),
+    "forearm": ("forearm",),
+    "clavicle": ("clavicle",),
+    "hips": ("hip_half_width",),
+}
+"""Groups of `BodyDims.lengths` scaled by one factor each in `calibrate_lengths` (hand, foot and head radius keep
+theirs: the silhouettes barely constrain them)."""
+
+
+class LengthCalibration(NamedTuple):
+    dims: BodyDims
+    scales: dict[str, float]  # per group of LENGTH_GROUPS
+    shoulder_drop: float  # degrees
+    poses: np.ndarray  # (frames, 31) the given poses with the root moved so the lower foot stays where it was
+    fitness_before: float  # mean fitness at the given dims and poses
+    fitness_after: float
+
+
+def with_lengths(dims: BodyDims, scales, shoulder_drop: float | None = None) -> BodyDims:
+    """``dims`` with each group of `LENGTH_GROUPS` scaled by ``scales[group]`` (a mapping, or a sequence in the
+    groups' order) and, if given, another shoulder drop (degrees); radii unchanged."""
+    if not isinstance(scales, dict):
+        scales = dict(zip(LENGTH_GROUPS, scales))
+    L = dict(dims.lengths)
+    for g, keys in LENGTH_GROUPS.items():
+        for k in keys:
+            L[k] = dims.lengths[k] * float(scales.get(g, 1.0))
+    if shoulder_drop is not None:
+        L["shoulder_drop"] = float(shoulder_drop)
+    return BodyDims(L, dims.radii)
+
+
+_ANKLES = np.array([JOINT_NAMES.index("lankle"), JOINT_NAMES.index("rankle")])
+
+
+@eqx.filter_jit
+def _length_scores(models: Model, cams: Cameras, obs: Observations, poses, up, low0, config: FitnessConfig):
+    """Mean fitness over frames of each stacked model at ``poses`` with the root moved along ``up`` so that the
+    lower ankle is at ``low0`` (per frame), and those moved poses."""
+
+    def placed(body, pose, low):
+        h = joint_positions(body, pose)[_ANKLES] @ up
+        return pose.at[:3].add(-(jnp.min(h) - low) * up)
+
+    def one(model):
+        moved = jax.vmap(lambda p, lo: placed(model.body, p, lo))(poses, low0)
+        f = jax.vmap(lambda o, p: fitness_one(model, cams, o, p, None, config))(obs, moved)
+        return jnp.mean(f), moved
+
+    return jax.vmap(one)(models)
+
+
+def calibrate_lengths(
+    dims: BodyDims,
+    cameras: Cameras,
+    obs: Observations,
+    poses,
+    *,
+    up=(0.0, 0.0, 1.0),
+    bounds: tuple[float, float] = (0.75, 1.3),
+    drop_bounds: tuple[float, float] = (-30.0, 30.0),
+    config: FitnessConfig = FitnessConfig(silhouette="symmetric"),
+    particles: int = 16,
+    iterations: int = 25,
+    seed: int = 0,
+) -> LengthCalibration:
+    """Fit one length factor per group of `LENGTH_GROUPS` (within ``bounds``) and the shoulder drop (degrees,
+    within ``drop_bounds``) to the images of frames whose pose is (roughly) known, at fixed joint angles.
+
+    The root of every pose follows the lengths so that the lower ankle stays at its height (longer legs lift
+    the pelvis instead of pushing the feet through the floor). A standard global-best PSO (Clerc's constriction
+    weights) on the host, since each particle is a different body: every iteration builds the particles' models
+    (`make_model`) and scores them in one vmapped call; particle 0 starts at the given dims.
+
+    # NOTE: lengths alone, the joint angles fixed: alternate with a pose search (`apsojax.initialise`) to let
+    # both settle. `obs` and `poses` as `calibrate_radii` takes them (a leading frame axis).
+    """
+    poses = jnp.asarray(poses, jnp.float32)
+    if poses.ndim != 2 or poses.shape[1] != 31 or obs.silhouette.ndim != 4 or obs.silhouette.shape[0] != poses.shape[0]:
+        raise ValueError("calibrate_lengths: obs needs a leading frame axis matching poses (frames, 31)")
+    upv = jnp.asarray(np.asarray(up, np.float64) / np.linalg.norm(up), jnp.float32)
+    body0 = Body.create(dims, up=up)
+    low0 = jax.vmap(lambda p: jnp.min(joint_positions(body0, p)[_ANKLES] @ upv))(poses)
+    G = len(LENGTH_GROUPS)
+    lo = np.array([bounds[0]] * G + [drop_bounds[0]], np.float64)
+    hi = np.array([bounds[1]] * G + [drop_bounds[1]], np.float64)
+    x0 = np.clip(np.array([1.0] * G + [dims.lengths["shoulder_drop"]]), lo, hi)
+
+    def bodies(X):
+        return [with_lengths(dims, x[:G], x[G]) for x in X]
+
+    def score(X):
+        models = [make_model(Body.create(d, up=up), config) for d in bodies(X)]
+        stacked = jax.tree.map(lambda *a: jnp.stack(a), *models)
+        f, moved = _length_scores(stacked, cameras, obs, poses, upv, low0, config)
+        return np.asarray(f, np.float64), np.asarray(moved)
+
+    rng = np.random.default_rng(seed)
+    X = rng.uniform(lo, hi, (particles, G + 1))
+    X[0] = x0
+    V = rng.uniform(-(hi - lo), hi - lo, X.shape) * 0.25
+    f, moved = score(X)
+    f_before = float(f[0])
+    P, Pf, Pm = X.copy(), f.copy(), moved.copy()
+    w, c = 0.7298, 1.49618
+    for _ in range(iterations):
+        g = int(np.argmin(Pf))
+        r1, r2 = rng.uniform(size=X.shape), rng.uniform(size=X.shape)
+        V = w * V + c * r1 * (P - X) + c * r2 * (P[g] - X)
+        V = np.clip(V, -(hi - lo) / 2, (hi - lo) / 2)
+        X = np.clip(X + V, lo, hi)
+        f, moved = score(X)
+        better = f < Pf
+        P[better], Pf[better], Pm[better] = X[better], f[better], moved[better]
+    g = int(np.argmin(Pf))
+    scales = {k: float(v) for k, v in zip(LENGTH_GROUPS, P[g, :G])}
+    out = with_lengths(dims, scales, float(P[g, G]))
+    return LengthCalibration(out, scales, float(P[g, G]), Pm[g].astype(np.float32), f_before, float(Pf[g]))
 
 
 def resolve_body(

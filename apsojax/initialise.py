@@ -37,7 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .body import DOF_INDEX, N_DOF, Body, BodyDims, _up_rotation
+from .body import DOF_INDEX, N_DOF, Body, BodyDims, _up_rotation, joint_positions
 from .cameras import Cameras, project
 from .hierarchy import Hierarchy, Step
 
@@ -82,6 +82,9 @@ class InitConfig:
       two sides; 2: front/back only), each with the left or (`leg_phases`) the right leg forward.
     - `keep`: hypotheses kept after the first (widest) pass, searched further.
     - `refine_scales`: passes after the radius calibration, from the winner, with the calibrated body.
+    - `length_rounds`: rounds of length calibration (`apsojax.calibrate.calibrate_lengths`, factors within
+      `length_bounds`) at the winner, each followed by the radii and the `refine_scales` passes (0: none, one
+      refinement as before).
     - `seed`: the searches' random key.
     """
 
@@ -94,6 +97,8 @@ class InitConfig:
     leg_phases: bool = True
     keep: int = 2
     refine_scales: tuple[float, ...] = (0.25,)
+    length_rounds: int = 1
+    length_bounds: tuple[float, float] = (0.85, 1.2)
     seed: int = 0
 
     def __post_init__(self):
@@ -103,6 +108,8 @@ class InitConfig:
             raise ValueError("headings, restarts and coarse_factor must be >= 1, particles >= 2")
         if not self.range_scales or not all(s > 0 and math.isfinite(s) for s in self.range_scales + self.refine_scales):
             raise ValueError(f"range_scales must be positive, got {self.range_scales!r} / {self.refine_scales!r}")
+        if self.length_rounds < 0 or not (0 < self.length_bounds[0] <= 1.0 <= self.length_bounds[1]):
+            raise ValueError(f"length_rounds must be >= 0 and length_bounds contain 1, got {self.length_bounds!r}")
 
 
 class Hull(NamedTuple):
@@ -135,6 +142,7 @@ class Initialisation(NamedTuple):
     chosen: str  # the winning hypothesis
     evaluations: int  # fitness evaluations of the searches (all hypotheses, restarts and passes)
     calibration: object  # apsojax.calibrate.Calibration or None
+    lengths: object = None  # apsojax.calibrate.LengthCalibration of the last round, or None
 
     def info(self) -> dict:
         """A JSON-able summary (for a run's summary.json)."""
@@ -156,6 +164,7 @@ class Initialisation(NamedTuple):
                 for h in self.hypotheses
             ],  # fmt: skip
             "evaluations": int(self.evaluations),
+            "length_scales": None if self.lengths is None else {k: round(v, 3) for k, v in self.lengths.scales.items()},
         }
 
 
@@ -321,31 +330,82 @@ def visual_hull(
 # ---------------------------------------------------------------------------------------------- body size
 
 
-def dims_from_height(height_mm: float) -> BodyDims:
-    """Body dimensions of a person of stature ``height_mm`` (sole to top of head).
+# NOTE: the proportions `dims_from_height` uses. Winter's fractions (above) are anatomical joint centres; the ground
+# truth of every sequence rendered here is the CMU skeleton's joints (`apsojax.mocap.joints15`), whose hip joints
+# sit higher and whose shoulders sit above the base of the neck: on the example, Winter's fractions at the true
+# stature gave a torso 27% too long, thighs 10% and forearms 20% too short and a shoulder drop of +15° against
+# −14°, which put the self-initialised pelvis 73 mm and the shoulders 75-90 mm off (issue #10 item 3's diagnosis,
+# experiments/RESULTS.md). CMU: the median over frames of each bundled clip's `BodyDims.from_joints` lengths as
+# fractions of `BodyDims.height`, one value per subject (02, 07, 09, 135: clips of one subject averaged first),
+# then the mean over the four subjects; leaving one subject out, the others' mean is within 14% of its lengths
+# (most within 8%) and 8° of its drop (experiments/RESULTS.md, "Self-initialisation (issue 10)").
+PROPORTIONS = {
+    "cmu": {"torso": 0.2118, "neck_head": 0.1492, "clavicle": 0.1257, "upper_arm": 0.1889, "forearm": 0.1209,
+            "hip_half_width": 0.0606, "thigh": 0.2627, "shin": 0.2674, "shoulder_drop": -19.6},
+    "winter": {"upper_arm": WINTER["upper_arm"], "forearm": WINTER["forearm"], "thigh": WINTER["hip"] - WINTER["knee"],
+               "shin": WINTER["knee"] - WINTER["ankle"]},
+}  # fmt: skip
+"""Lengths as fractions of the stature (``shoulder_drop`` in degrees) of `dims_from_height`'s two choices; a
+length not given is the default body's scaled by stature."""
 
-    Thigh, shank, upper arm and forearm: Winter (2009), Fig. 4.1 (joint-centre distances as fractions of H:
-    0.245, 0.246, 0.186, 0.146). Torso, neck + head and head radius share what remains above the hips in the
-    project's default body's ratios, so that ``BodyDims.height`` is ``height_mm``; widths (hips, clavicles),
-    hand, foot and cone radii are the defaults scaled by ``height_mm / BodyDims().height`` (Winter's hip and
-    shoulder widths are outer breadths, not joint-centre distances).
+
+def dims_from_height(height_mm: float, proportions: str = "cmu") -> BodyDims:
+    """Body dimensions of a person of stature ``height_mm`` (sole to top of head, `BodyDims.height`).
+
+    ``proportions``: ``"cmu"`` (default: the bundled CMU mocap skeletons' joint distances, see the NOTE above
+    `PROPORTIONS`) or ``"winter"`` (thigh, shank, upper arm and forearm from Winter (2009), Fig. 4.1: 0.245, 0.246,
+    0.186, 0.146 H). Torso, neck + head and head radius then share what remains above the hips in their ratios
+    (the table's or the default body's), so that ``BodyDims.height`` is ``height_mm``; what the table does not
+    give (hand, foot, and with Winter's the widths and the shoulder drop) and every radius is the default scaled
+    by ``height_mm / BodyDims().height``.
     """
     H = float(height_mm)
     if not (math.isfinite(H) and 800.0 <= H <= 2500.0):
         raise ValueError(f"a stature of {H:.0f} mm is not a person's (800..2500 mm); is the visual hull right?")
+    if proportions not in PROPORTIONS:
+        raise ValueError(f"proportions must be one of {sorted(PROPORTIONS)}, got {proportions!r}")
+    table = PROPORTIONS[proportions]
     ref = BodyDims()
     f = H / ref.height
     L = {k: (v if k == "shoulder_drop" else v * f) for k, v in ref.lengths.items()}
-    L["thigh"] = (WINTER["hip"] - WINTER["knee"]) * H
-    L["shin"] = (WINTER["knee"] - WINTER["ankle"]) * H
-    L["upper_arm"] = WINTER["upper_arm"] * H
-    L["forearm"] = WINTER["forearm"] * H
+    for k, v in table.items():
+        L[k] = v if k == "shoulder_drop" else v * H
     rest = H - 80.0 - L["thigh"] - L["shin"]  # BodyDims.height's 80 mm ankle height
     parts = ("torso", "neck_head", "head_radius")
-    total = sum(ref.lengths[k] for k in parts)
+    share = {k: table[k] * H if k in table else L[k] for k in parts}
+    total = sum(share.values())
     for k in parts:
-        L[k] = rest * ref.lengths[k] / total
+        L[k] = rest * share[k] / total
     return BodyDims(L, {k: (a * f, b * f) for k, (a, b) in ref.radii.items()})
+
+
+def posed_extent(dims: BodyDims, pose, up) -> float:
+    """The extent along ``up`` (mm) of the body ``dims`` in ``pose``: its cones' axis ends ± their radii."""
+    from .body import segment_axes
+
+    body = Body.create(dims, up=up)
+    a, b = (np.asarray(x, np.float64) @ np.asarray(up, np.float64) for x in segment_axes(body, pose))
+    r = np.asarray(body.seg_radii, np.float64)
+    return float(max((a + r[:, 0]).max(), (b + r[:, 1]).max()) - min((a - r[:, 0]).min(), (b - r[:, 1]).min()))
+
+
+def match_stature(dims: BodyDims, pose, height_mm: float, up, limits=(0.9, 1.15)) -> tuple[BodyDims, np.ndarray, float]:
+    """``dims`` scaled (every length and radius, within ``limits``) so that the body in ``pose`` is as tall as
+    ``height_mm`` (the hull's extent), and ``pose`` with its root moved so that the lower ankle stays put.
+
+    # NOTE: the hull's height is the extent of the person in the frame's pose, not the stature: a walker in
+    # mid-stride is ~3% shorter (the example: hull 1520 mm, `BodyDims.height` of the truth 1565 mm), so
+    # `dims_from_height(hull height)` is too small by that much; at the searched pose the extents compare
+    # like with like (the extent is linear in a uniform scale, so one step is exact). Returns the factor too.
+    """
+    up = np.asarray(up, np.float64)
+    f = float(np.clip(height_mm / max(posed_extent(dims, pose, up), 1.0), *limits))
+    L = {k: (v if k == "shoulder_drop" else v * f) for k, v in dims.lengths.items()}
+    out = BodyDims(L, {k: (a * f, b * f) for k, (a, b) in dims.radii.items()})
+    ankles = lambda d: (np.asarray(joint_positions(Body.create(d, up=up), pose))[[11, 14]] @ up).min()  # noqa: E731
+    moved = np.array(pose, np.float32, copy=True)
+    moved[:3] -= (ankles(out) - ankles(dims)) * up
+    return out, moved, f
 
 
 # ---------------------------------------------------------------------------------------------- search
@@ -522,7 +582,7 @@ def initialise(
       hypothesis (`keypoint_seed`).
     - `progress`: a callable taking one line of text (e.g. ``print``), or None.
     """
-    from .calibrate import calibrate_radii
+    from .calibrate import calibrate_lengths, calibrate_radii
     from .fitness import swarm_fitness
     from .observe import ObserveConfig, frame_observations
     from .track import TrackerConfig
@@ -579,18 +639,41 @@ def initialise(
     table = ", ".join(f"{x.name}: {x.first_fitness:.4f} / {x.fitness:.4f}" for x in hyps)
     say(f"hypotheses (fitness after the first pass / after the search; lower is better): {table}; best: {names[h]}")
     dims, cal = calibrated(dims, pose) if not given else (dims, None)
-    if config.refine_scales:
+
+    def refine(pose, dims, k):
+        if not config.refine_scales:
+            return pose, 0
         p3, f3, e3 = global_search(
             seq.cameras, obs, dims, pose[None], scales=config.refine_scales, restarts=config.restarts,
-            seed=config.seed + 2, **common
+            seed=config.seed + 2 + k, **common
         )  # fmt: skip
+        return p3[0, int(np.argmin(f3[0]))], e3
+
+    # NOTE: the lengths (from the stature and fixed proportions, `dims_from_height`) are fitted to the images
+    # at the winner, the joint angles held and the lower foot kept on its spot, then the radii and the pose
+    # again; frame 0 alone (no other frame has a pose yet).
+    lcal = None
+    rounds = 0 if given else config.length_rounds
+    for k in range(max(rounds, 1)):
+        if k == 0 and rounds:
+            dims, pose, f = match_stature(dims, pose, hull.height_mm, seq.up)
+            say(f"body scaled by {f:.3f}: as tall as the hull in the found pose")
+        if k < rounds:
+            lcal = calibrate_lengths(
+                dims, seq.cameras, obs1, jnp.asarray(pose)[None], up=seq.up, bounds=config.length_bounds,
+                config=fcal, seed=config.seed + 10 + k,
+            )  # fmt: skip
+            dims, pose = lcal.dims, lcal.poses[0]
+            dims, cal = calibrated(dims, pose)
+            scales = ", ".join(f"{g} {v:.2f}" for g, v in lcal.scales.items())
+            say(f"lengths calibrated ({scales}; shoulder drop {lcal.shoulder_drop:.0f} deg)")
+        pose, e3 = refine(pose, dims, k)
         evals += e3
-        pose = p3[0, int(np.argmin(f3[0]))]
     from .fitness import make_model
 
     model = make_model(Body.create(dims, up=seq.up), tracking.fitness)
     f_final = float(swarm_fitness(model, seq.cameras, obs, jnp.asarray(pose)[None], None, tracking.fitness)[0])
-    return Initialisation(np.asarray(pose, np.float32), dims, f_final, hull, hyps, names[h], evals, cal)
+    return Initialisation(np.asarray(pose, np.float32), dims, f_final, hull, hyps, names[h], evals, cal, lcal)
 
 
 # ---------------------------------------------------------------------------------------------- keypoints

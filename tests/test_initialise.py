@@ -46,7 +46,7 @@ def scene():
 
 def test_dims_from_height_is_that_tall():
     for h in (1500.0, 1750.0, 1900.0):
-        d = init.dims_from_height(h)
+        d = init.dims_from_height(h, "winter")
         assert d.height == pytest.approx(h, rel=1e-6)
         assert d.lengths["thigh"] == pytest.approx(0.245 * h)  # Winter's fraction
     with pytest.raises(ValueError, match="stature"):
@@ -170,3 +170,41 @@ def test_keypoint_seed_from_openpose_files(scene, tmp_path):
     np.testing.assert_allclose(est2, est, atol=1.0)
     raw = init.keypoint_seed(SimpleNamespace(**{**vars(seq2), "path": tmp_path}), kp2, 0, scene.dims)  # no report
     assert raw is None or np.linalg.norm(np.asarray(joint_positions(scene.body, raw)) - joints, axis=1).mean() > 200
+
+
+def test_calibrate_lengths_recovers_a_known_scaling(scene):
+    """A body with 12% longer legs and 10% shorter upper arms, rendered in the scene's pose: the length
+    calibration from the unscaled body at the same joint angles (its lower foot on the true one's height) finds
+    the leg factor and brings the joints closer."""
+    import jax
+    import jax.numpy as jnp
+
+    from apsojax.calibrate import calibrate_lengths, with_lengths
+    from apsojax.observe import device_observations, observe_images
+
+    true = with_lengths(scene.dims, {"legs": 1.12, "upper_arm": 0.9})
+    body_t = Body.create(true)
+    pose_t = scene.pose.copy()
+    masks = render_silhouettes(body_t, scene.cams, pose_t, supersample=2)
+    obs = device_observations(observe_images(masks, masks=masks), scene.cams)
+    low = lambda body, p: np.asarray(joint_positions(body, p))[[11, 14], 2].min()  # noqa: E731
+    start = pose_t.copy()
+    start[2] += low(body_t, pose_t) - low(scene.body, pose_t)
+    obs1 = jax.tree.map(lambda a: a[None], obs)
+    cal = calibrate_lengths(scene.dims, scene.cams, obs1, jnp.asarray(start)[None], particles=12, iterations=15)
+    assert abs(cal.scales["legs"] - 1.12) < 0.05, cal.scales
+    assert cal.fitness_after < cal.fitness_before
+    truth = np.asarray(joint_positions(body_t, pose_t))
+    err = lambda d, p: np.linalg.norm(np.asarray(joint_positions(Body.create(d), p)) - truth, axis=1).mean()  # noqa: E731
+    assert err(cal.dims, cal.poses[0]) < 0.5 * err(scene.dims, start)
+    # the lower ankle stayed where it was
+    assert abs(low(Body.create(cal.dims), cal.poses[0]) - low(scene.body, start)) < 1.0
+
+
+def test_dims_from_height_proportions():
+    cmu, winter = init.dims_from_height(1600.0), init.dims_from_height(1600.0, "winter")
+    assert cmu.height == pytest.approx(1600.0) and winter.height == pytest.approx(1600.0)
+    assert cmu.lengths["thigh"] == pytest.approx(init.PROPORTIONS["cmu"]["thigh"] * 1600.0)
+    assert cmu.lengths["torso"] < winter.lengths["torso"]  # the CMU skeleton's hip joints sit higher
+    with pytest.raises(ValueError, match="proportions"):
+        init.dims_from_height(1600.0, "nope")
