@@ -380,13 +380,18 @@ def dims_from_height(height_mm: float, proportions: str = "cmu") -> BodyDims:
 
 
 def posed_extent(dims: BodyDims, pose, up) -> float:
-    """The extent along ``up`` (mm) of the body ``dims`` in ``pose``: its cones' axis ends ± their radii."""
+    """The extent along ``up`` (mm) of the body ``dims`` in ``pose``: over its cones' end discs (a disc of radius r
+    around an axis at angle θ to ``up`` reaches r sin θ above and below its centre)."""
     from .body import segment_axes
 
     body = Body.create(dims, up=up)
-    a, b = (np.asarray(x, np.float64) @ np.asarray(up, np.float64) for x in segment_axes(body, pose))
-    r = np.asarray(body.seg_radii, np.float64)
-    return float(max((a + r[:, 0]).max(), (b + r[:, 1]).max()) - min((a - r[:, 0]).min(), (b - r[:, 1]).min()))
+    up = np.asarray(up, np.float64)
+    a, b = (np.asarray(x, np.float64) for x in segment_axes(body, pose))
+    d = b - a
+    sin = np.sqrt(np.clip(1.0 - ((d @ up) / np.maximum(np.linalg.norm(d, axis=1), 1e-9)) ** 2, 0.0, 1.0))
+    r = np.asarray(body.seg_radii, np.float64) * sin[:, None]
+    ha, hb = a @ up, b @ up
+    return float(max((ha + r[:, 0]).max(), (hb + r[:, 1]).max()) - min((ha - r[:, 0]).min(), (hb - r[:, 1]).min()))
 
 
 def match_stature(dims: BodyDims, pose, height_mm: float, up, limits=(0.9, 1.15)) -> tuple[BodyDims, np.ndarray, float]:
