@@ -17,7 +17,10 @@ from apsojax.render import render_silhouettes, ring_cameras
 
 init = __import__("sys").modules["apsojax.initialise"]
 
-SMALL = init.InitConfig(particles=12, range_scales=(1.0, 0.5), restarts=1, headings=2, leg_phases=False, keep=1)
+# (no length calibration: it is tested on its own below, and the CLI test checks the body is as tall as the hull)
+SMALL = init.InitConfig(
+    particles=12, range_scales=(1.0, 0.5), restarts=1, headings=2, leg_phases=False, keep=1, length_rounds=0
+)
 
 
 def _pose(root, heading_deg):
@@ -208,3 +211,17 @@ def test_dims_from_height_proportions():
     assert cmu.lengths["torso"] < winter.lengths["torso"]  # the CMU skeleton's hip joints sit higher
     with pytest.raises(ValueError, match="proportions"):
         init.dims_from_height(1600.0, "nope")
+
+
+def test_match_stature_makes_the_posed_body_as_tall(scene):
+    up = np.array([0.0, 0.0, 1.0])
+    h0 = init.posed_extent(scene.dims, scene.pose, up)
+    hull = init.visual_hull(scene.seq, masks=scene.masks, voxel_mm=20.0)
+    assert abs(hull.height_mm - h0) < 0.04 * h0  # the hull measures what posed_extent computes
+    dims, pose, f = init.match_stature(scene.dims, scene.pose, 1.06 * h0, up)
+    assert f == pytest.approx(1.06, rel=1e-6)
+    assert init.posed_extent(dims, pose, up) == pytest.approx(1.06 * h0, rel=1e-3)
+    ankle = lambda d, p: np.asarray(joint_positions(Body.create(d), p))[[11, 14], 2].min()  # noqa: E731
+    assert ankle(dims, pose) == pytest.approx(ankle(scene.dims, scene.pose), abs=0.5)
+    assert dims.lengths["thigh"] == pytest.approx(1.06 * scene.dims.lengths["thigh"])
+    assert init.match_stature(scene.dims, scene.pose, 3.0 * h0, up)[2] == pytest.approx(1.15)  # clipped
