@@ -425,8 +425,8 @@ def _heading(facing: np.ndarray, up) -> float:
 def hypotheses(hull: Hull, dims: BodyDims, up, n_headings: int = 4, leg_phases: bool = True):
     """Start poses: the neutral pose at the hull's root, turned to ``n_headings`` headings evenly spaced from the
     hull's facing estimate, each with the left leg 20° forward and the right 20° back and (``leg_phases``) the
-    other way round: a greedy leg-by-leg search that starts with the legs together may cross them. Returns their
-    names and (n, 31) poses."""
+    other way round: a greedy leg-by-leg search that starts with the legs together may cross them; elbows 45°
+    and knees 20° flexed (see the NOTE in the code). Returns their names and (n, 31) poses."""
     up = np.asarray(up, np.float64)
     root = hull.root - (hull.root @ up) * up + (hull.floor + 80.0 + dims.lengths["shin"] + dims.lengths["thigh"]) * up
     g0 = _heading(hull.facing, up)
@@ -439,6 +439,12 @@ def hypotheses(hull: Hull, dims: BodyDims, up, n_headings: int = 4, leg_phases: 
             p[0:3] = root
             p[DOF_INDEX["gamma1"]] = g
             p[DOF_INDEX["beta10"]], p[DOF_INDEX["beta12"]] = np.deg2rad([-20.0 * sign, 20.0 * sign])
+            # NOTE: elbows and knees start half-way into their boxes (elbows 45° flexed, knees 20°): from straight
+            # limbs the ±80° elbow box reached 80° flexion at most (the joint limit clips the other half), and
+            # the jog's and the punch's bent arms (90-110°) ended with the forearms the wrong way (wrists
+            # 250-270 mm off, experiments/RESULTS.md "Self-initialisation (issue 10)"); hanging arms stay inside.
+            p[DOF_INDEX["beta5"]] = p[DOF_INDEX["beta8"]] = np.deg2rad(-45.0)
+            p[DOF_INDEX["beta11"]] = p[DOF_INDEX["beta13"]] = np.deg2rad(20.0)
             names.append(f"facing {off:+.0f} deg, {legs}" if leg_phases else f"facing {off:+.0f} deg")
             poses.append(p)
     return names, np.stack(poses)
