@@ -8,17 +8,19 @@ without ``--init-pose`` this module finds one:
    rig centre, and the largest 26-connected component kept. Its extent along the sequence's ``up`` gives the
    floor and the stature, its cross-section at hip level the root, and the principal axis of its
    cross-section at chest level the shoulder line (so the facing direction up to sign).
-2. **Body lengths from the stature** (`dims_from_height`): long-bone lengths as fractions of height from
-   Winter, *Biomechanics and Motor Control of Human Movement* (4th ed. 2009), Fig. 4.1 (after Drillis &
-   Contini 1966); the rest of the project's default body scaled by height.
+2. **Body lengths from the stature** (`dims_from_height`): long-bone lengths as fractions of height of the bundled
+   CMU mocap skeletons (`PROPORTIONS["cmu"]`, the ground truth's convention; Winter, *Biomechanics and Motor
+   Control of Human Movement* (4th ed. 2009), Fig. 4.1 with ``"winter"``); the rest of the project's default
+   body scaled by height.
 3. **Global search** of the pose (`global_search`): for each hypothesis (the shoulder line's two normals and the
    two turns a quarter away, in case the cross-section is round or the arms point forward; each with the left
    or the right leg forward), the tracker's own frame program (`apsojax.driver.frame_program`, HPSO with
    inertia 2, §5) over `GLOBAL_STEPS` (each limb one step) with more particles and wide boxes, run as passes of
    shrinking range, every hypothesis and restart a trial of one batched call; the pose of best whole-body
    fitness wins.
-4. **Radius calibration** (`apsojax.calibrate.calibrate_radii`) after the first pass and at the winner, then
-   one more narrow pass with the calibrated body.
+4. **Radius calibration** (`apsojax.calibrate.calibrate_radii`) after the first pass and at the winner; then the
+   body scaled to the hull's height in the found pose (`match_stature`), its **lengths fitted** to the
+   silhouettes there (`apsojax.calibrate.calibrate_lengths`), the radii again, and one more narrow pass.
 
 Optionally `keypoint_seed` triangulates 2D keypoints the user already has (OpenPose JSON per camera) into a
 root, heading and arm/leg directions for an extra hypothesis; never required, no model is run.
@@ -49,6 +51,9 @@ __all__ = [
     "rig_centre",
     "visual_hull",
     "dims_from_height",
+    "PROPORTIONS",
+    "posed_extent",
+    "match_stature",
     "hypotheses",
     "global_search",
     "initialise",
@@ -135,7 +140,7 @@ class Initialisation(NamedTuple):
     """What `initialise` found."""
 
     pose: np.ndarray  # (31,) the first frame's pose
-    dims: BodyDims  # lengths from the hull's height (or given), radii calibrated at `pose`
+    dims: BodyDims  # lengths from the hull's height, matched and fitted at the found pose (or given), radii calibrated
     fitness: float  # whole-body fitness of `pose` with `dims`
     hull: Hull
     hypotheses: tuple[Hypothesis, ...]
