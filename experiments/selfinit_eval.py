@@ -2,6 +2,7 @@
 
     python experiments/selfinit_eval.py gt   SEQ [SEQ ...]   # HPSO from frame 0's ground truth (the reference)
     python experiments/selfinit_eval.py self SEQ [SEQ ...]   # aj.initialise(seq) (ground truth hidden), then HPSO
+    INIT_SEED=1 python experiments/selfinit_eval.py self ...  # the self-initialisation's seed (default 0)
 
 For each sequence one `RESULT {json}` line: the self-initialised frame 0's mean and per-joint errors (mm), the
 chosen hypothesis, the length factors, and HPSO's mean error over frames 1..20 (1 trial, seed 0) with the found
@@ -12,6 +13,7 @@ compilation cache (`APSOJAX_XLA_CACHE`).
 """
 
 import json
+import os
 import sys
 import time
 
@@ -39,7 +41,8 @@ for path in paths:
         e = r.errors(gt[r.frames])
         out = dict(seq=name, mode="gt")
     else:
-        res = aj.initialise(seq, 0, progress=print)
+        init_cfg = aj.InitConfig(seed=int(os.environ.get("INIT_SEED", "0")))
+        res = aj.initialise(seq, 0, config=init_cfg, progress=print)
         J = np.asarray(joint_positions(Body.create(res.dims, up=seq.up), res.pose))
         e0 = np.linalg.norm(J - gt[0], axis=1)
         out = dict(seq=name, mode="self", init_mean=float(e0.mean()), init_joints=np.round(e0).astype(int).tolist())
