@@ -110,7 +110,7 @@ class TrackerConfig:
     flat_particles: int = dataclasses.field(default=120, metadata={"ge": 2, "le": 100_000})
     scoring: Literal["placed", "whole"] = "placed"
     predict: Literal["none", "velocity", "damped", "ar"] = "none"
-    anchor: Literal["none", "centroid"] = "centroid"
+    anchor: Literal["none", "centroid", "torso"] = "centroid"
     recover: bool = True
     fitness: FitnessConfig = FitnessConfig()
     max_iterations: int = dataclasses.field(default=200, metadata={"ge": 1, "le": 100_000})
@@ -127,8 +127,8 @@ class TrackerConfig:
             raise ValueError(f"scoring must be 'placed' or 'whole', got {self.scoring!r}")
         if self.predict not in ("none", "velocity", "damped", "ar"):
             raise ValueError(f"predict must be 'none', 'velocity', 'damped' or 'ar', got {self.predict!r}")
-        if self.anchor not in ("none", "centroid"):
-            raise ValueError(f"anchor must be 'none' or 'centroid', got {self.anchor!r}")
+        if self.anchor not in ("none", "centroid", "torso"):
+            raise ValueError(f"anchor must be 'none', 'centroid' or 'torso', got {self.anchor!r}")
         if self.n_particles < 2 or self.flat_particles < 2:
             raise ValueError("a swarm needs at least 2 particles")
         if self.max_iterations < 1:
@@ -174,6 +174,8 @@ class TrackerParams(eqx.Module):
     lost_floor: Float[Array, ""]  # ... the deviation at least lost_floor × the running mean (relative floor)
     lost_warmup: Int[Array, ""]  # ... tested only from the frame with this many frames of statistics behind it
     recover_scale: Float[Array, ""]  # the recovery pass's boxes: × this (A = 2)
+    anchor_gain: Float[Array, ""]  # anchor: the centre's root moves by this × the centroid's shift
+    anchor_radius: Float[Array, ""]  # anchor="torso": the trunk band's half-width (mm)
 
     @classmethod
     def create(
@@ -197,6 +199,8 @@ class TrackerParams(eqx.Module):
         lost_floor: float = 0.02,
         lost_warmup: int = 3,
         recover_scale: float = 2.0,
+        anchor_gain: float = 1.0,
+        anchor_radius: float = 200.0,
     ) -> "TrackerParams":
         """Without ``thresholds`` (HPSO, PSO) τ0 = τ1 = −inf: a step never repeats. ``rule`` (APSO): ``"fixed"``
         uses ``thresholds`` (§6.2), ``"online"`` the running statistics; default: fixed when ``thresholds``
@@ -233,6 +237,8 @@ class TrackerParams(eqx.Module):
             lost_floor=f(lost_floor),
             lost_warmup=jnp.int32(lost_warmup),
             recover_scale=f(recover_scale),
+            anchor_gain=f(anchor_gain),
+            anchor_radius=f(anchor_radius),
         )
 
 
@@ -397,10 +403,14 @@ def _step_fitness(problem: Problem, pose, xs: StepInputs, fcfg: FitnessConfig, p
     )
 
 
-def silhouette_centroid(cams: Cameras, obs: Observations) -> tuple[Float[Array, " 3"], Bool[Array, ""]]:
+def silhouette_centroid(
+    cams: Cameras, obs: Observations, weights: Float[Array, "C K"] | None = None
+) -> tuple[Float[Array, " 3"], Bool[Array, ""]]:
     """The 3D point nearest (least squares) to every view's ray through the mean of its image-silhouette
-    samples, and whether at least two views had samples: where the person is, from the images alone."""
+    samples, and whether at least two views had samples: where the person is, from the images alone.
+    ``weights`` (per view and sample, e.g. `torso_band`) count only some samples."""
     w = obs.coverage_valid.astype(jnp.float32)
+    w = w if weights is None else w * weights
     n = jnp.sum(w, 1)
     m = jnp.sum(obs.coverage_xy * w[..., None], 1) / jnp.maximum(n, 1.0)[:, None]
     d = jnp.einsum("cji,cj->ci", cams.R, jnp.concatenate([m, jnp.ones_like(m[:, :1])], -1))  # Rᵀ [x, y, 1]
@@ -413,6 +423,24 @@ def silhouette_centroid(cams: Cameras, obs: Observations) -> tuple[Float[Array, 
     c = jnp.linalg.solve(A + 1e-6 * jnp.eye(3), b)
     ok = (jnp.sum(use) >= 2) & jnp.all(jnp.isfinite(c))
     return jnp.where(ok, c, 0.0), ok
+
+
+def torso_band(cams: Cameras, obs: Observations, joints: Float[Array, "15 3"], radius) -> Float[Array, "C K"]:
+    """1 on the image-silhouette samples within the projected trunk band of ``joints`` (a pose's
+    `joint_positions`): between the pelvis and the head along their image line and within ``radius`` mm
+    (at the trunk's depth) of it; 0 elsewhere (the swinging legs and outstretched arms)."""
+    from .cameras import to_camera
+
+    x = to_camera(cams, joints[jnp.array([0, 2])])  # (C, 2, 3): pelvis, head
+    z = jnp.maximum(x[..., 2], 1.0)
+    p, h = x[:, 0, :2] / z[:, :1], x[:, 1, :2] / z[:, 1:]  # normalised image coordinates
+    axis = h - p
+    s = obs.coverage_xy - p[:, None]  # (C, K, 2)
+    t = jnp.einsum("ckj,cj->ck", s, axis) / jnp.maximum(jnp.sum(axis * axis, -1), 1e-12)[:, None]
+    off = s - t[..., None] * axis[:, None]
+    r = radius / jnp.mean(z, -1)  # mm at the trunk's depth -> normalised units
+    inside = (t >= 0.0) & (t <= 1.0) & (jnp.sum(off * off, -1) <= (r * r)[:, None])
+    return inside.astype(jnp.float32)
 
 
 # left/right mirror pairs for the recovery hypotheses: α and γ change sign between the sides, β does not
@@ -438,10 +466,21 @@ def _predict(config: TrackerConfig, params: TrackerParams, state: TrackState, ce
         centre = pose + a * v
     else:
         centre = pose
-    if config.anchor == "centroid":
+    if config.anchor != "none":
         ok = centroid_ok & (mem.centroid_ok > 0) & (state.frame > 0)
-        centre = centre.at[:3].set(jnp.where(ok, pose[:3] + centroid - mem.centroid, centre[:3]))
+        g = params.anchor_gain
+        root = (1.0 - g) * centre[:3] + g * (pose[:3] + centroid - mem.centroid)
+        centre = centre.at[:3].set(jnp.where(ok, root, centre[:3]))
     return centre
+
+
+def _anchor_hypotheses(state: TrackState, centroid, centroid_ok) -> tuple[Float[Array, "2 3"], Bool[Array, ""]]:
+    """The root positions the visual evidence alone points to: the last root moved by the silhouette centroid's
+    shift, and the centroid plus the running root − centroid offset; and whether they exist (both frames had a
+    centroid)."""
+    mem = state.memory
+    ok = centroid_ok & (mem.centroid_ok > 0) & (state.frame > 0)
+    return jnp.stack([state.pose[:3] + centroid - mem.centroid, centroid + mem.offset]), ok
 
 
 class _Pass(NamedTuple):
@@ -467,9 +506,15 @@ def track_frame(
     use_partial = config.partial and fcfg.sampler == "2d" and hier.n_steps > 1
     k_frame = jax.random.fold_in(state.key, state.frame)
     mem, seen, last = state.memory, state.frame > 0, state.pose
-    centroid, centroid_ok = silhouette_centroid(cams, obs)
+    band = lambda p: torso_band(cams, obs, joint_positions(body, p), params.anchor_radius)  # noqa: E731
+    # the anchor's centroid: of every silhouette sample, or (anchor="torso") of those in the last estimate's
+    # trunk band; the memory keeps this frame's with the band of its final estimate, so the shift compares
+    # two frames' centroids through one band
+    centroid, centroid_ok = silhouette_centroid(cams, obs, band(last) if config.anchor == "torso" else None)
     centre = body.clip(_predict(config, params, state, centroid, centroid_ok))
     guard = config.predict != "none" or config.anchor != "none"  # particle 1 on the last estimate
+    roots, roots_ok = _anchor_hypotheses(state, centroid, centroid_ok)
+    root_particles = config.anchor != "none" and config.particles >= 6  # particles 2, 3 on `roots`
     on0, on1 = adaptive.online_thresholds(mem.quality, seen, params.stats)
     tau0, tau1 = jnp.where(params.online, on0, params.tau0), jnp.where(params.online, on1, params.tau1)
     grow = params.box_growth * mem.error
@@ -496,6 +541,13 @@ def track_frame(
                 if guard:
                     alt = jnp.clip(jnp.where(xs.dof_valid, last[xs.dof_index], 0.0), bounds.lower, bounds.upper)
                     swarm = swarm._replace(x=swarm.x.at[1].set(alt))
+                if root_particles:
+                    # the root position steps: particles 2 and 3 on the centroid's root hypotheses, the other
+                    # DOFs of those particles where the swarm put them
+                    is_root = xs.dof_valid & (xs.dof_index < 3) & roots_ok
+                    hyp = roots[:, jnp.clip(xs.dof_index, 0, 2)]
+                    hyp = jnp.clip(jnp.where(is_root, hyp, swarm.x[2:4]), bounds.lower, bounds.upper)
+                    swarm = swarm._replace(x=swarm.x.at[2:4].set(hyp))
                 solver = pso.PSO(params.pso.with_inertia(A), config.max_iterations)
                 sol = pso.minimise(fn, solver, swarm, bounds)
                 return adaptive.Search(sol.x, sol.f, sol.n_evaluations, sol.result)
@@ -604,6 +656,8 @@ def track_frame(
     pose, out, f_all = c.pose, c.out, c.f
 
     # the running statistics the next frame starts from
+    if config.anchor == "torso":
+        centroid, centroid_ok = silhouette_centroid(cams, obs, band(pose))
     r = params.motion_rate
     v_new, v_old = pose - last, last - state.previous
     new_mem = Memory(

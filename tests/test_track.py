@@ -228,3 +228,48 @@ def test_lost_track_is_detected_and_re_acquired_after_a_300_mm_jump(example_seq,
         err, recs = run(apso)
         assert np.all(err[-1] < 60.0)
     assert frame_compiles(counts) <= 2  # (each configuration compiled once, if no other test compiled it before)
+
+
+def test_torso_band_centroid_ignores_a_swinging_leg(example_seq):
+    """Silhouette samples of a vertical trunk and of a leg kicked 600 mm forward at hip height: the centroid of
+    every sample is pulled towards the leg, the centroid of the trunk band (`torso_band`) is not."""
+    from apsojax.cameras import to_camera
+    from apsojax.fitness import Observations
+    from apsojax.track import silhouette_centroid, torso_band
+
+    cams = example_seq.cameras
+    centre = np.asarray(example_seq.ground_truth[0, 0], np.float32)  # the example's pelvis, in view of all cameras
+    up = np.array([0.0, 0.0, 1.0], np.float32) if abs(centre[2]) > 500 else np.array([0.0, 1.0, 0.0], np.float32)
+    fwd = np.cross(up, [1.0, 0.0, 0.0]).astype(np.float32)
+    joints = np.tile(centre, (15, 1))
+    joints[2] = centre + 600.0 * up  # the head
+    trunk = centre + np.linspace(0.05, 0.95, 40)[:, None] * 600.0 * up
+    leg = centre - 100.0 * up + np.linspace(100.0, 600.0, 40)[:, None] * fwd
+    x = np.asarray(to_camera(cams, jnp.asarray(np.concatenate([trunk, leg]))))  # (C, 80, 3)
+    xy = jnp.asarray(x[..., :2] / x[..., 2:])
+    obs = Observations(
+        jnp.zeros((cams.n, 2, 2), jnp.uint8), jnp.zeros((cams.n, 2, 2), jnp.uint8), xy, jnp.ones(xy.shape[:2], bool)
+    )
+    band = np.asarray(torso_band(cams, obs, jnp.asarray(joints), 200.0))
+    assert band[:, :40].mean() > 0.9 and band[:, 40:].mean() < 0.1
+    every, ok = silhouette_centroid(cams, obs)
+    torso, ok_t = silhouette_centroid(cams, obs, jnp.asarray(band))
+    mid = trunk.mean(0)
+    assert bool(ok) and bool(ok_t)
+    assert np.linalg.norm(np.asarray(every) - mid) > 100.0  # the leg pulls the plain centroid
+    assert np.linalg.norm(np.asarray(torso) - mid) < 30.0
+
+
+def test_torso_anchor_config_runs_and_rejects_unknown_anchors(example_seq, frames):
+    obs, pose0 = frames
+    with pytest.raises(ValueError, match="anchor"):
+        TrackerConfig(anchor="legs")
+    dims = BodyDims.from_joints(np.asarray(example_seq.ground_truth[0]))
+    tr = Tracker(
+        example_seq.cameras, dims, TrackerConfig(method="hpso", n_particles=6, fitness=TINY_FIT, anchor="torso")
+    )
+    s = tr.init(pose0, n_trials=1, seed=0)
+    for o in obs[1:3]:
+        s, rec = tr.step(s, o)
+    err = np.linalg.norm(np.asarray(rec.joints[0]) - np.asarray(example_seq.ground_truth[2]), axis=-1).mean()
+    assert np.isfinite(err) and err < 60.0

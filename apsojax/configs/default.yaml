@@ -14,7 +14,7 @@ tracker:                      # static choices: changing one recompiles the fram
   flat_particles: 120         # swarm size of the flat pso baseline (ours: 120 gives HPSO's evaluations per frame)
   scoring: placed             # segments a step scores: placed (those placed so far; ours) | whole (every segment, the paper's)
   predict: none               # swarm centre: none (last estimate; the paper's) | velocity | damped (x hpso.damping) | ar (AR(1) fitted online, §8)
-  anchor: centroid            # root position: centroid (moves with the triangulated silhouette centroid; ours) | none (with predict)
+  anchor: centroid            # root position: centroid (moves with the triangulated silhouette centroid; ours) | torso (the centroid of the trunk band only) | none (with predict)
   recover: true               # lost-track test (whole-body fitness vs its running statistics) and one recovery pass (ours)
   max_iterations: 200         # static cap on PSO moves per search (ours; the schedule itself stops at 60 for A = 2)
   partial: true               # evaluate per particle only the segments a step moves (same values, ~2.5x faster; 2d sampler)
@@ -65,6 +65,8 @@ hpso:                         # HPSO (§5) and the flat pso baseline
   lost_floor: 0.02            # ... with d at least lost_floor * the running mean fitness (healthy frames drift a few %)
   lost_warmup: 3              # ... tested only once this many frames have set the running statistics
   recover_scale: 2.0          # the recovery pass searches every step at A = 2 with boxes x recover_scale
+  anchor_gain: 1.0            # tracker.anchor centroid|torso: the swarm centre's root moves by anchor_gain x the centroid's shift
+  anchor_radius: 200.0        # tracker.anchor torso: half-width (mm) of the trunk band whose silhouette samples set the centroid
 
 apf:                          # the annealed particle filter baseline (Deutscher & Reid 2000; Balan et al. 2005); arrays
   survival: 0.5               # target particle survival rate alpha per layer (sets each layer's beta); the noise variance shrinks by it per layer
