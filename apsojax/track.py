@@ -27,7 +27,12 @@ prediction error (exponentially weighted |estimate − centre|), at most `box_ca
 grows after large motion and shrinks back. With ``anchor="centroid"`` the root position follows the visual
 evidence: it moves by the frame-to-frame shift of the silhouettes' centroid, triangulated from the views'
 image-silhouette samples (a least-squares intersection of the rays through each view's sample mean), so the
-pelvis cannot slide away from where the person is.
+pelvis cannot slide away from where the person is; ``anchor="torso"`` takes only the samples within the last
+estimate's projected trunk band (`torso_band`), which a swinging leg or a punching arm does not pull. The centre's
+root moves by `anchor_gain` × the centroid's shift, and (swarms of 6 or more) particles 2 and 3 of the root
+steps sit on the two root positions the centroid alone points to (the last root plus the shift, and the centroid
+plus the running root − centroid offset), so the swarm sees the anchor as hypotheses even where it is not the
+centre.
 
 Lost-track detection and recovery (issue 9): the whole-body fitness of the frame's estimate is compared with
 its running statistics (`adaptive.RunningStats`); more than `lost_k` deviations worse is *lost*. A lost frame is

@@ -273,3 +273,35 @@ def test_torso_anchor_config_runs_and_rejects_unknown_anchors(example_seq, frame
         s, rec = tr.step(s, o)
     err = np.linalg.norm(np.asarray(rec.joints[0]) - np.asarray(example_seq.ground_truth[2]), axis=-1).mean()
     assert np.isfinite(err) and err < 60.0
+
+
+def test_anchor_gain_and_root_hypotheses():
+    """The centre's root moves by anchor_gain × the centroid's shift (0: the prediction's root, here the last
+    estimate's); the root hypotheses are the last root plus the shift and the centroid plus the running offset,
+    and exist only once a centroid was seen before."""
+    from apsojax.track import Memory, _anchor_hypotheses, _predict, init_state
+
+    pose = np.zeros(31, np.float32)
+    pose[:3] = [100.0, 200.0, 900.0]
+    s = init_state(jnp.asarray(pose), jax.random.key(0), STEPS)
+    mem = s.memory._replace(
+        centroid=jnp.asarray([0.0, 0.0, 1000.0]), offset=jnp.asarray([5.0, 5.0, -100.0]), centroid_ok=jnp.float32(1)
+    )
+    s = eqx_replace(s, memory=mem, frame=jnp.int32(3))
+    now = jnp.asarray([50.0, 0.0, 1000.0])  # the centroid moved 50 mm along x
+    cfg = TrackerConfig(method="hpso")
+    for g in (0.0, 0.5, 1.0):
+        c = _predict(cfg, TrackerParams.create(anchor_gain=g), s, now, jnp.bool_(True))
+        np.testing.assert_allclose(np.asarray(c[:3]), pose[:3] + [50.0 * g, 0.0, 0.0], atol=1e-4)
+    roots, ok = _anchor_hypotheses(s, now, jnp.bool_(True))
+    np.testing.assert_allclose(np.asarray(roots), [[150.0, 200.0, 900.0], [55.0, 5.0, 900.0]], atol=1e-4)
+    assert bool(ok)
+    _, ok = _anchor_hypotheses(eqx_replace(s, memory=Memory.zeros(STEPS)), now, jnp.bool_(True))
+    assert not bool(ok)
+
+
+def eqx_replace(module, **kw):
+    import equinox as eqx
+
+    names = list(kw)
+    return eqx.tree_at(lambda m: [getattr(m, n) for n in names], module, [kw[n] for n in names])
