@@ -29,6 +29,12 @@ threshold rules and the running statistics the online rule (and the tracker's lo
 # d has a floor (`floor`) so that a very steady stream does not turn float noise into repeats. The first
 # frame has no statistics: τ0 = τ1 = −inf (no repeat, the next frame at w0, as APSO starts); its qualities
 # seed m, with d at its prior (`prior`).
+
+# NOTE (issue 9, fast11): k1 = 4, k0 = 6 (were 2 and 4). Counted per cause on 9 sequences (30 frames, 2 trials):
+# with k1 = 2 the repeats were the largest extra over the all-w0 floor (4081 evaluations a frame): 600-1700 a
+# frame, against 110 for the first frame at w2, 120-600 for the start levels and 0-1040 for the recovery passes.
+# k1 = 4 cut APSO to 0.57-0.75x HPSO's evaluations there with the error over the nine not worse (see
+# experiments/RESULTS.md §9, the fast11 addendum); qualities 4 deviations below the run's own are still repeated.
 """
 
 from __future__ import annotations
@@ -150,7 +156,7 @@ class OnlineParams(eqx.Module):
     clip: Float[Array, ""]  # a new value enters the statistics clipped to mean ± clip × deviation
 
     @classmethod
-    def create(cls, rate=0.2, k1=2.0, k0=4.0, floor=0.002, prior=0.01, clip=3.0) -> "OnlineParams":
+    def create(cls, rate=0.2, k1=4.0, k0=6.0, floor=0.002, prior=0.01, clip=3.0) -> "OnlineParams":
         if not (0 < rate <= 1 and 0 <= k1 <= k0 and floor > 0 and prior > 0 and clip > 0):
             raise ValueError(
                 f"online rule: need 0 < rate <= 1, 0 <= k1 <= k0, floor, prior and clip > 0; got rate={rate}, "

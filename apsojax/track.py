@@ -95,8 +95,8 @@ class TrackerConfig:
     - `scoring`: which segments a step scores, ``"placed"`` or ``"whole"`` (the paper's); see `hierarchy`.
     - `predict`: swarm centre ``"none"`` (last estimate), ``"velocity"`` (constant velocity), ``"damped"``
       (velocity × `TrackerParams.damping`) or ``"ar"`` (per-DOF AR(1) velocity model fitted online).
-    - `anchor`: ``"centroid"``: the root position moves with the triangulated silhouette centroid; ``"none"``:
-      with `predict`.
+    - `anchor`: ``"torso"``: the root position moves with the triangulated centroid of the silhouette within
+      the last estimate's trunk band; ``"centroid"``: of the whole silhouette; ``"none"``: with `predict`.
     - `recover`: detect a lost frame (whole-body fitness against its running statistics) and search it again.
     - `fitness`: the kernel's `FitnessConfig`.
     - `max_iterations`: static cap on PSO moves per search (the schedule stops at 60 for A = 2); a search it
@@ -115,7 +115,7 @@ class TrackerConfig:
     flat_particles: int = dataclasses.field(default=120, metadata={"ge": 2, "le": 100_000})
     scoring: Literal["placed", "whole"] = "placed"
     predict: Literal["none", "velocity", "damped", "ar"] = "none"
-    anchor: Literal["none", "centroid", "torso"] = "centroid"
+    anchor: Literal["none", "centroid", "torso"] = "torso"
     recover: bool = True
     fitness: FitnessConfig = FitnessConfig()
     max_iterations: int = dataclasses.field(default=200, metadata={"ge": 1, "le": 100_000})

@@ -14,7 +14,7 @@ tracker:                      # static choices: changing one recompiles the fram
   flat_particles: 120         # swarm size of the flat pso baseline (ours: 120 gives HPSO's evaluations per frame)
   scoring: placed             # segments a step scores: placed (those placed so far; ours) | whole (every segment, the paper's)
   predict: none               # swarm centre: none (last estimate; the paper's) | velocity | damped (x hpso.damping) | ar (AR(1) fitted online, §8)
-  anchor: centroid            # root position: centroid (moves with the triangulated silhouette centroid; ours) | torso (the centroid of the trunk band only) | none (with predict)
+  anchor: torso               # root position: torso (moves with the triangulated centroid of the silhouette in the trunk band; ours) | centroid (of the whole silhouette) | none (with predict)
   recover: true               # lost-track test (whole-body fitness vs its running statistics) and one recovery pass (ours)
   max_iterations: 200         # static cap on PSO moves per search (ours; the schedule itself stops at 60 for A = 2)
   partial: true               # evaluate per particle only the segments a step moves (same values, ~2.5x faster; 2d sampler)
@@ -46,8 +46,8 @@ apso:                         # the adaptive scheme (§6)
   thresholds: null            # rule fixed (naming a file selects it): a thresholds YAML (`apsojax thresholds SEQ --out FILE`, §6.2) or null: the
                               # bundled ones derived from the example walk for this fitness.silhouette and tracker.scoring
   online_rate: 0.2            # rule online: weight of a new frame in the running mean / mean absolute deviation d
-  online_k1: 2.0              # tau1 = running mean - online_k1 * d
-  online_k0: 4.0              # tau0 = running mean - online_k0 * d (online_k1 <= online_k0)
+  online_k1: 4.0              # tau1 = running mean - online_k1 * d
+  online_k0: 6.0              # tau0 = running mean - online_k0 * d (online_k1 <= online_k0)
   online_floor: 0.002         # least d (quality units); also the lost-track test's
   online_prior: 0.01          # d after the first frame
   online_clip: 3.0            # a new value enters the statistics clipped to mean +- online_clip * d (robust update)
