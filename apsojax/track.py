@@ -28,7 +28,10 @@ grows after large motion and shrinks back. With ``anchor="centroid"`` the root p
 evidence: it moves by the frame-to-frame shift of the silhouettes' centroid, triangulated from the views'
 image-silhouette samples (a least-squares intersection of the rays through each view's sample mean), so the
 pelvis cannot slide away from where the person is; ``anchor="torso"`` takes only the samples within the last
-estimate's projected trunk band (`torso_band`), which a swinging leg or a punching arm does not pull. The centre's
+estimate's projected trunk band (`torso_band`), which a swinging leg or a punching arm does not pull.
+# NOTE (fast11): torso is an option, not the default. It helped the jog and punch_mid (RESULTS §9.4), but the band
+# comes from the last estimate, so after a 300 mm jump (tests/test_track.py) it lies beside the body and the
+# recovery's root hypotheses (its centroid plus the running offset) with it: HPSO "recovered" 170 mm off. The centre's
 root moves by `anchor_gain` × the centroid's shift, and (swarms of 6 or more) particles 2 and 3 of the root
 steps sit on the two root positions the centroid alone points to (the last root plus the shift, and the centroid
 plus the running root − centroid offset), so the swarm sees the anchor as hypotheses even where it is not the
@@ -95,8 +98,9 @@ class TrackerConfig:
     - `scoring`: which segments a step scores, ``"placed"`` or ``"whole"`` (the paper's); see `hierarchy`.
     - `predict`: swarm centre ``"none"`` (last estimate), ``"velocity"`` (constant velocity), ``"damped"``
       (velocity × `TrackerParams.damping`) or ``"ar"`` (per-DOF AR(1) velocity model fitted online).
-    - `anchor`: ``"torso"``: the root position moves with the triangulated centroid of the silhouette within
-      the last estimate's trunk band; ``"centroid"``: of the whole silhouette; ``"none"``: with `predict`.
+    - `anchor`: ``"centroid"``: the root position moves with the triangulated centroid of the whole
+      silhouette; ``"torso"``: of the silhouette within the last estimate's trunk band (not the default: where
+      the estimate is far off, the band is too; see the module docstring); ``"none"``: with `predict`.
     - `recover`: detect a lost frame (whole-body fitness against its running statistics) and search it again.
     - `fitness`: the kernel's `FitnessConfig`.
     - `max_iterations`: static cap on PSO moves per search (the schedule stops at 60 for A = 2); a search it
@@ -115,7 +119,7 @@ class TrackerConfig:
     flat_particles: int = dataclasses.field(default=120, metadata={"ge": 2, "le": 100_000})
     scoring: Literal["placed", "whole"] = "placed"
     predict: Literal["none", "velocity", "damped", "ar"] = "none"
-    anchor: Literal["none", "centroid", "torso"] = "torso"
+    anchor: Literal["none", "centroid", "torso"] = "centroid"
     recover: bool = True
     fitness: FitnessConfig = FitnessConfig()
     max_iterations: int = dataclasses.field(default=200, metadata={"ge": 1, "le": 100_000})
