@@ -33,8 +33,10 @@ threshold rules and the running statistics the online rule (and the tracker's lo
 # NOTE (issue 9, fast11): k1 = 4, k0 = 6 (were 2 and 4). Counted per cause on 9 sequences (30 frames, 2 trials):
 # with k1 = 2 the repeats were the largest extra over the all-w0 floor (4081 evaluations a frame): 600-1700 a
 # frame, against 110 for the first frame at w2, 120-600 for the start levels and 0-1040 for the recovery passes.
-# k1 = 4 cut APSO to 0.57-0.75x HPSO's evaluations there with the error over the nine not worse (see
-# experiments/RESULTS.md §9, the fast11 addendum); qualities 4 deviations below the run's own are still repeated.
+# k1 = 4 cut APSO to 0.57-0.76x HPSO's evaluations there (0.79x -> 0.62x, mean of the per-sequence ratios, 4
+# trials) with the error against HPSO over the nine not worse (-4.4 mm, CI [-8.8, +0.1]); but worse than k1 = 2 on
+# punch_late (+9 mm) and punch_fast_high (+6 mm) (experiments/RESULTS.md §9.4). Qualities 4 deviations below the
+# run's own are still repeated; with k1 = 4 most frames search every step once at w0.
 """
 
 from __future__ import annotations
