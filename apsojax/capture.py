@@ -67,6 +67,7 @@ __all__ = [
     "import_capture",
     "match_cameras",
     "keypoint_person_mask",
+    "source_to_output_pixels",
     "read_import_report",
     "median_background",
     "read_calibration",
@@ -794,9 +795,22 @@ def _found_keypoints(videos: Path, cameras: SequenceABC[str]) -> Path | None:
     return None
 
 
-def _keypoint_masks(folder: Path, index: SequenceABC[int], src: _Source, tgt: _Target, calibrated, canvas):
+def source_to_output_pixels(points: np.ndarray, source_box, output_box) -> np.ndarray:
+    """(x, y, ...) points (..., >= 2) in a source video's pixels → the imported sequence's pixels: the import
+    resizes the box ``source_box`` (x0, y0, x1, y1; pixel edges) of each source frame onto ``output_box`` of the
+    output frame (the report's ``source_box`` / ``output_box`` per camera). Pixel centres at integers; extra
+    columns (confidence) kept. The one mapping of 2D keypoints into a sequence (the import's person masks and
+    `apsojax.initialise` both use it)."""
+    (x0, y0, x1, y1), (u0, v0, u1, v1) = (tuple(float(a) for a in b) for b in (source_box, output_box))
+    out = np.array(points, np.float64, copy=True)
+    out[..., 0] = u0 + (out[..., 0] + 0.5 - x0) * ((u1 - u0) / (x1 - x0)) - 0.5
+    out[..., 1] = v0 + (out[..., 1] + 0.5 - y0) * ((v1 - v0) / (y1 - y0)) - 0.5
+    return out
+
+
+def _keypoint_masks(folder: Path, index: SequenceABC[int], src: _Source, tgt: _Target, canvas):
     """(T, H, W) bool person masks of one camera's background samples (frames `index`) from its keypoints."""
-    from .reference import ReferenceError, read_openpose, to_calibrated_pixels
+    from .reference import ReferenceError, read_openpose
 
     try:
         frames = read_openpose(folder)
@@ -806,10 +820,7 @@ def _keypoint_masks(folder: Path, index: SequenceABC[int], src: _Source, tgt: _T
     for k, i in enumerate(index):
         if i >= len(frames) or len(frames[i]) == 0:
             continue
-        kp = to_calibrated_pixels(frames[i], src.size, calibrated)
-        kp[..., 0] = (kp[..., 0] + 0.5) * tgt.sx - 0.5 + tgt.box[0]
-        kp[..., 1] = (kp[..., 1] + 0.5) * tgt.sy - 0.5 + tgt.box[1]
-        out[k] = keypoint_person_mask(kp, canvas)
+        out[k] = keypoint_person_mask(source_to_output_pixels(frames[i], tgt.fit.src, tgt.box), canvas)
     return out
 
 
@@ -965,7 +976,7 @@ def import_capture(
                 )
             exclude = None
             if kp_dirs is not None:
-                exclude = _keypoint_masks(kp_dirs[s.name], index, s, tgt, sizes[order.index(s.name)], canvas)
+                exclude = _keypoint_masks(kp_dirs[s.name], index, s, tgt, canvas)
                 masked.append(float(exclude.mean()))
             backgrounds.append(median_background(np.stack(stack), inpaint=inpaint, exclude=exclude))
             del stack
@@ -1020,7 +1031,7 @@ def import_capture(
         if last is not None and n_frames < last - first:
             notes.append(f"only {n_frames} of frames {first}:{last} could be read ({'; '.join(ended)})")
         rows = calibration_report(cals)
-        for n_, (r, s, c, sz, f_, b) in enumerate(zip(rows, srcs, cals, sizes, fits, backgrounds)):
+        for n_, (r, s, c, sz, f_, b, tg) in enumerate(zip(rows, srcs, cals, sizes, fits, backgrounds, targets)):
             r["calibration"] = r["camera"]
             r["camera"] = s.name
             r["size"] = list(sz)
@@ -1028,6 +1039,8 @@ def import_capture(
                 source=s.path.name,
                 source_size=list(s.size),
                 fit=f_.describe(s.size),
+                source_box=[int(v) for v in f_.src],  # source pixels (edges) resized onto output_box
+                output_box=[int(v) for v in tg.box],
                 output_size=list(canvas),
                 frames=n_frames,
                 contaminated=b.fraction,

@@ -268,7 +268,16 @@ def _within_limits(p: Path, pose):
     return pose
 
 
-def _prepare(seq, cfg, *, start: int, init_from_gt: int | None = None, init_pose: str | None = None, keypoints=None):
+def _prepare(
+    seq,
+    cfg,
+    *,
+    start: int,
+    init_from_gt: int | None = None,
+    init_pose: str | None = None,
+    keypoints=None,
+    keypoint_lengths: bool = True,
+):
     """The tracker, the initial pose at frame ``start``, where that pose came from, and the body dimensions.
 
     The body is decided in one place (:func:`apsojax.calibrate.resolve_body`): the config's `body:` file, else
@@ -289,7 +298,7 @@ def _prepare(seq, cfg, *, start: int, init_from_gt: int | None = None, init_pose
         if not 0 <= init_from_gt < seq.n_frames:
             raise CLIError(f"--init-from-gt {init_from_gt}: frame out of range 0..{seq.n_frames - 1}", 2)
     elif gt is None and init_pose is None:
-        return _self_initialise(seq, cfg, start=start, keypoints=keypoints)
+        return _self_initialise(seq, cfg, start=start, keypoints=keypoints, keypoint_lengths=keypoint_lengths)
     if gt is None and cfg.body is None:
         raise CLIError(
             f"{seq.path}: the sequence has no ground truth to estimate the body from; set body: in the "
@@ -317,10 +326,14 @@ def _imported_keypoints(seq) -> str | None:
     return str(folder) if isinstance(folder, str) and Path(folder).is_dir() else None
 
 
-def _self_initialise(seq, cfg, *, start: int, keypoints=None):
+def _self_initialise(seq, cfg, *, start: int, keypoints=None, keypoint_lengths: bool = True):
     """The first frame and body from the images alone (`apsojax.initialise`), said in one line; the tracker
-    carries what was done (``tracker.initialisation``) for the run's summary.json."""
-    from .initialise import initialise
+    carries what was done (``tracker.initialisation``) for the run's summary.json. With 2D keypoints (given,
+    or the import's) they also give the body lengths (unless ``keypoint_lengths`` is False) and every frame's
+    keypoint term while tracking (``tracker.keypoints``; `apsojax.fitness`, ``fitness.keypoint_weight``)."""
+    import numpy as np
+
+    from .initialise import initialise, sequence_keypoints
 
     dims = cfg.body_dims()
     if keypoints is None:  # those the import used (capture/report.yaml), if still there; --no-keypoints: none
@@ -337,11 +350,23 @@ def _self_initialise(seq, cfg, *, start: int, keypoints=None):
         flush=True,
     )
     try:
-        res = initialise(seq, start, tracking=cfg.tracking, observe_config=cfg.observe, dims=dims, keypoints=keypoints)
+        res = initialise(
+            seq, start, tracking=cfg.tracking, observe_config=cfg.observe, dims=dims, keypoints=keypoints,
+            keypoint_lengths=keypoint_lengths, progress=print,
+        )  # fmt: skip
+        track = None if keypoints is None else sequence_keypoints(seq, keypoints)
     except ValueError as e:
         raise CLIError(_one_line(e)) from e
     tracker = cfg.tracker(seq, frame=start, pose=res.pose, dims=res.dims)
     tracker.initialisation = res
+    if track is not None and cfg.tracking.fitness.keypoint_weight > 0:
+        tracker.keypoints = track
+        seen = float(np.mean(track[..., 2] > 0))
+        print(
+            f"keypoint term while tracking: {len(track)} frames, {100 * seen:.0f}% of (frame, camera, joint) "
+            f"known (fitness.keypoint_weight {cfg.tracking.fitness.keypoint_weight:g}; --no-keypoints: without)",
+            flush=True,
+        )
     print(
         f"Self-initialised frame {start}: hull height {res.hull.height_mm:.0f} mm ({res.hull.voxel_mm:g} mm voxels), "
         f"hypothesis '{res.chosen}' of {len(res.hypotheses)}, fitness {res.fitness:.4f}, "
@@ -586,8 +611,9 @@ def cmd_track(args) -> int:
         print(f"Resuming {out}: {len(resumed.result.frames)} of {stop - start - 1} frames done", flush=True)
     else:
         tracker, pose0, init, dims = _prepare(
-            seq, cfg, start=start, init_from_gt=args.init_from_gt, init_pose=args.init_pose, keypoints=args.keypoints
-        )
+            seq, cfg, start=start, init_from_gt=args.init_from_gt, init_pose=args.init_pose, keypoints=args.keypoints,
+            keypoint_lengths=args.keypoint_lengths,
+        )  # fmt: skip
     _, wall = _run_to_dir(args, seq, cfg, tracker, pose0, init, dims, start, stop, out, resumed)
     print(_run_table(read_run(out).summary))
     print(
@@ -989,14 +1015,22 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument(
         "--keypoints",
         metavar="DIR",
-        help="optional, for the self-initialisation: OpenPose JSON files per camera (DIR/<camera>/*.json) "
-        "whose triangulation seeds one more hypothesis (default: those `apsojax import` used, if any)",
+        help="optional, without ground truth and --init-pose: OpenPose JSON files per camera "
+        "(DIR/<camera>/*.json) whose triangulation seeds one more hypothesis and gives the body lengths, and "
+        "whose every frame enters the fitness (fitness.keypoint_weight) while tracking (default: those "
+        "`apsojax import` used, if any)",
     )
     t.add_argument(
         "--no-keypoints",
         dest="keypoints",
         action="store_false",
-        help="self-initialise without keypoints, even those the import used",
+        help="track without keypoints, even those the import used",
+    )
+    t.add_argument(
+        "--no-keypoint-lengths",
+        dest="keypoint_lengths",
+        action="store_false",
+        help="with keypoints, still take the body lengths from the stature (the visual hull's height)",
     )
     t.set_defaults(func=cmd_track)
 

@@ -188,6 +188,10 @@ class Tracker:
             )
         self.params = params
         self.calibration = None
+        self.keypoints = None
+        """(frames, C, 15, 3) 2D keypoints of the model's joints in the sequence's pixels (x, y, confidence),
+        e.g. `apsojax.initialise.sequence_keypoints`, or None: each frame's observations carry its row, and the
+        fitness its keypoint term (`apsojax.fitness`); a frame past the end has none."""
 
     @classmethod
     def for_sequence(
@@ -239,7 +243,9 @@ class Tracker:
         oc = self.observe_config
         if missing_views is not None:
             oc = dataclasses.replace(oc, missing_views=missing_views)
-        return frame_observations(seq, frame, oc, self.config.fitness.coverage_points, self.cameras, lost)
+        kp = self.keypoints
+        kp = None if kp is None or not 0 <= frame < len(kp) else kp[frame]
+        return frame_observations(seq, frame, oc, self.config.fitness.coverage_points, self.cameras, lost, kp)
 
     def problem(self, obs: Observations) -> Problem:
         """This tracker's problem for one frame's (or a stack of frames') observations."""

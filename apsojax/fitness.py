@@ -24,6 +24,20 @@ thresholds and the overlap reports of Table 4 use it).
 # the one computed on the remaining cameras alone, on the same [0, 2] scale (APSO's thresholds still apply).
 # The weights are an array: skipping a view does not recompile. A frame with no weighted view at all scores a
 # full mismatch (1 per term), never a perfect 0 (the host refuses such frames before they get here).
+# NOTE: the keypoint term (issue 10; not in the paper). On real video the silhouette and edge cues are weak
+# (experiments/pose2sim_demo_results.md, real10: a wrong tracked pose scores better than the reference at every
+# probed frame), so 2D keypoints a user already has (OpenPose JSON) may enter the fitness as a third term:
+# ``fitness = edge + silhouette + keypoint_weight * keypoint``, where ``keypoint`` is the confidence-weighted
+# mean over views and joints of the Geman-McClure ρ(d) = d² / (1 + d²) of the model joint's reprojection
+# distance to its keypoint, d in units of ``keypoint_sigma_px`` pixels per 1000 pixels of the image's longer
+# side (so the same setting fits any --scale). ρ is bounded by 1, so a wrong or swapped detection costs at most
+# its confidence. The keypoints are `Observations.keypoints` (C, 15, 3): the model's 15 joints (JOINT_NAMES) in
+# normalised undistorted coordinates and a confidence; a frame (or a sequence) without keypoints has
+# confidence 0 everywhere and the term is exactly 0, so the fitness is bit-identical to the two-term one and
+# the same compiled program serves both. The OpenPose BODY_25 / BODY_25B -> joint mapping is done on the host
+# (`apsojax.initialise.keypoints_to_joints`). A joint behind a camera costs 1 (its full ρ) where its keypoint
+# has confidence; only the joints of the scored segments count (`JOINT_SEGMENT`), so a hierarchy step is not
+# pulled by limbs it does not place. WORST_FITNESS then is 2 + keypoint_weight (`worst_fitness`).
 """
 
 from __future__ import annotations
@@ -40,6 +54,7 @@ from jaxtyping import Array, Bool, Float, Int, UInt8
 
 from .body import SEGMENT_NAMES, Body, fk, to_world
 from .cameras import Cameras
+from .joints import JOINT_NAMES
 
 _NEAR_MM = 10.0
 
@@ -64,6 +79,9 @@ class FitnessConfig:
     surface_points: int = dataclasses.field(default=1000, metadata={"ge": len(SEGMENT_NAMES), "le": 100_000})
     edge_points: int = dataclasses.field(default=1000, metadata={"ge": 1, "le": 100_000})
     coverage_points: int = dataclasses.field(default=128, metadata={"ge": 1, "le": 100_000})
+    # the 2D keypoint term (see the module's NOTE); 0 turns it off even where the sequence has keypoints
+    keypoint_weight: float = dataclasses.field(default=0.5, metadata={"ge": 0.0, "le": 100.0})
+    keypoint_sigma_px: float = dataclasses.field(default=10.0, metadata={"gt": 0.0, "le": 1000.0})
 
     def __post_init__(self):
         if self.silhouette not in ("symmetric", "paper"):
@@ -73,6 +91,11 @@ class FitnessConfig:
         for f in ("surface_points", "edge_points", "coverage_points"):
             if int(getattr(self, f)) < 1:
                 raise ValueError(f"{f} must be a positive integer, got {getattr(self, f)!r}")
+        w, sg = float(self.keypoint_weight), float(self.keypoint_sigma_px)
+        if not (math.isfinite(w) and w >= 0.0):
+            raise ValueError(f"keypoint_weight must be a finite number >= 0, got {self.keypoint_weight!r}")
+        if not (math.isfinite(sg) and sg > 0.0):
+            raise ValueError(f"keypoint_sigma_px must be a finite number > 0, got {self.keypoint_sigma_px!r}")
 
     def grid(self) -> tuple[int, int, int]:
         """(silhouette samples along the axis, across, outline samples along each side) per segment (2d)."""
@@ -95,13 +118,18 @@ class Observations(NamedTuple):
 
     ``view_weight`` (C,): how much each view counts in the fitness (1: scored, 0: skipped, a lost view); None
     counts every view (`apsojax.observe.device_observations` always gives the array, so that frames with and
-    without lost views share one compiled program)."""
+    without lost views share one compiled program).
+
+    ``keypoints`` (C, 15, 3): the model's joints as 2D keypoints (x, y in normalised undistorted coordinates,
+    confidence; confidence 0 where unknown), or None: no keypoint term. `device_observations` always gives the
+    array (all confidence 0 for a sequence without keypoints), so one compiled program serves both."""
 
     silhouette: UInt8[Array, "C H W"]
     edges: UInt8[Array, "C H W"]
     coverage_xy: Float[Array, "C K 2"]  # sampled image-silhouette pixels, normalised undistorted coordinates
     coverage_valid: Bool[Array, "C K"]
     view_weight: Float[Array, " C"] | None = None
+    keypoints: Float[Array, "C J 3"] | None = None
 
 
 def view_weights(obs: Observations) -> Float[Array, " C"]:
@@ -208,6 +236,49 @@ class Terms(NamedTuple):
     silhouette: Float[Array, ""]  # the term that enters the fitness (paper's or symmetric)
     surface: Float[Array, ""]  # model -> image silhouette MSE (the paper's term)
     uncovered: Float[Array, ""]  # fraction of image silhouette samples left uncovered
+    keypoint: Float[Array, ""] = 0.0  # confidence-weighted robust keypoint distance in [0, 1] (0: no keypoints)
+
+    def total(self, config: "FitnessConfig") -> Float[Array, ""]:
+        """What the search minimises: ``edge + silhouette (+ keypoint_weight * keypoint)``."""
+        f = self.edge + self.silhouette
+        if config.keypoint_weight == 0:
+            return f
+        return f + jnp.float32(config.keypoint_weight) * self.keypoint
+
+
+# The segment each of the 15 joints belongs to (its distal end, or the pelvis for the hips): a joint's keypoint
+# counts in a (sub-)fitness when that segment is scored.
+JOINT_SEGMENT: dict[str, str] = {
+    "pelvis": "pelvis", "thorax": "torso", "head": "head", "lshoulder": "lclavicle", "lelbow": "lupperarm",
+    "lwrist": "llowerarm", "rshoulder": "rclavicle", "relbow": "rupperarm", "rwrist": "rlowerarm",
+    "lhip": "pelvis", "lknee": "lupperleg", "lankle": "llowerleg", "rhip": "pelvis", "rknee": "rupperleg",
+    "rankle": "rlowerleg",
+}  # fmt: skip
+_JOINT_SEG = np.asarray([SEGMENT_NAMES.index(JOINT_SEGMENT[j]) for j in JOINT_NAMES], np.int32)
+
+
+def _keypoint_term(body: Body, R, t, cams: Cameras, obs: Observations, joint_w, config) -> Float[Array, ""]:
+    """The confidence-weighted mean Geman-McClure distance of the model's joints to ``obs.keypoints`` (see the
+    module's NOTE); 0 when no keypoint has confidence (or ``obs.keypoints`` is None)."""
+    if obs.keypoints is None:
+        return jnp.float32(0.0)
+    X = to_world(R, t, body.joint_node, body.joint_local)
+    xc, yc, zc = _to_camera_fast(cams, X)  # (C, J)
+    front = zc > _NEAR_MM
+    iz = 1.0 / jnp.where(front, zc, 1.0)
+    kp = jnp.asarray(obs.keypoints, jnp.float32)
+    sigma = float(config.keypoint_sigma_px) * max(cams.image_size) / 1000.0
+    fx, fy = cams.K[:, 0, 0, None] / sigma, cams.K[:, 1, 1, None] / sigma
+    dx, dy = (xc * iz - kp[..., 0]) * fx, (yc * iz - kp[..., 1]) * fy
+    d2 = dx * dx + dy * dy
+    rho = jnp.where(front, d2 / (1.0 + d2), 1.0)
+    rho = jnp.where(jnp.isfinite(rho), rho, 1.0)
+    conf = jnp.where(kp[..., 2] > 0, kp[..., 2], 0.0) * view_weights(obs)[:, None] * joint_w[None, :]
+    return jnp.sum(conf * rho) / jnp.maximum(jnp.sum(conf), 1e-12)
+
+
+def _joint_weights(w_seg: Float[Array, " S"]) -> Float[Array, " J"]:
+    return (w_seg[_JOINT_SEG] > 0).astype(jnp.float32)
 
 
 class _Views(NamedTuple):
@@ -279,14 +350,14 @@ def _ratio(num, den):
     return num / jnp.maximum(den, 1e-12)
 
 
-def _finish(config: FitnessConfig, obs: Observations, edge, surface, covered) -> Terms:
+def _finish(config: FitnessConfig, obs: Observations, edge, surface, covered, kp=0.0) -> Terms:
     if config.silhouette == "paper":
-        return Terms(edge=edge, silhouette=surface, surface=surface, uncovered=jnp.float32(0.0))
+        return Terms(edge=edge, silhouette=surface, surface=surface, uncovered=jnp.float32(0.0), keypoint=kp)
     w = view_weights(obs)
     cv = obs.coverage_valid.astype(jnp.float32) * w[:, None]
     uncovered = jnp.sum(cv * (1.0 - covered)) / jnp.maximum(jnp.sum(cv), 1.0)
     uncovered = jnp.where(jnp.sum(w) > 0, uncovered, 1.0)
-    return Terms(edge=edge, silhouette=0.5 * (surface + uncovered), surface=surface, uncovered=uncovered)
+    return Terms(edge=edge, silhouette=0.5 * (surface + uncovered), surface=surface, uncovered=uncovered, keypoint=kp)
 
 
 def terms(
@@ -341,7 +412,8 @@ def terms(
         covered = _covered(v, obs, w_seg > 0, cams)
         if covered_fixed is not None:
             covered = jnp.maximum(covered, covered_fixed)
-    return _finish(config, obs, edge, surface, covered)
+    kp = _keypoint_term(body, R, t, cams, obs, _joint_weights(w_seg), config)
+    return _finish(config, obs, edge, surface, covered, kp)
 
 
 def _edge_sums(model: Model, cams: Cameras, obs: Observations, v: _Views, we):
@@ -370,6 +442,7 @@ class FixedPart(NamedTuple):
     seg_weight: Float[Array, " K"]
     sums: _Sums
     covered: Float[Array, "C Kc"]  # image silhouette covered by every segment outside seg_index
+    joint_weight: Float[Array, " J"] | None = None  # joints whose keypoints the step scores (all scored segments)
 
 
 def fixed_part(
@@ -399,7 +472,8 @@ def fixed_part(
     covered = jnp.zeros(obs.coverage_valid.shape, jnp.float32)
     if config.silhouette == "symmetric":
         covered = _covered(v, obs, ~moving, cams)  # unscored segments and the scored ones that stay put
-    return FixedPart(seg_index, seg_valid, jnp.where(seg_valid, w_seg[seg_index], 0.0), sums, covered)
+    seg_w = jnp.where(seg_valid, w_seg[seg_index], 0.0)
+    return FixedPart(seg_index, seg_valid, seg_w, sums, covered, _joint_weights(w_seg))
 
 
 def partial_terms(
@@ -416,7 +490,9 @@ def partial_terms(
     covered = None
     if config.silhouette == "symmetric":
         covered = jnp.maximum(fixed.covered, _covered(v, obs, fixed.seg_valid & (fixed.seg_weight > 0), cams))
-    return _finish(config, obs, edge, surface, covered)
+    jw = jnp.ones(len(JOINT_NAMES), jnp.float32) if fixed.joint_weight is None else fixed.joint_weight
+    kp = _keypoint_term(model.body, R, t, cams, obs, jw, config)
+    return _finish(config, obs, edge, surface, covered, kp)
 
 
 def partial_swarm_fitness(model, cams, obs, poses, fixed: FixedPart, config: FitnessConfig = FitnessConfig()):
@@ -424,7 +500,7 @@ def partial_swarm_fitness(model, cams, obs, poses, fixed: FixedPart, config: Fit
 
     def one(p):
         t = partial_terms(model, cams, obs, p, fixed, config)
-        return _finite_fitness(p, t.edge + t.silhouette)
+        return _finite_fitness(p, t.total(config), worst_fitness(config, obs))
 
     return _over_swarm(one, poses)
 
@@ -464,19 +540,29 @@ def coverage(model: Model, cams: Cameras, obs: Observations, pose, seg_mask) -> 
 
 
 def fitness_one(model, cams, obs, pose, seg_weights=None, config: FitnessConfig = FitnessConfig(), covered_fixed=None):
-    """``edge + silhouette`` of one pose (lower is better); `WORST_FITNESS` for a pose with a NaN or infinite
-    component (or one whose fitness is not finite), so a search never prefers it."""
+    """``edge + silhouette (+ keypoint_weight * keypoint)`` of one pose (lower is better); `worst_fitness` for
+    a pose with a NaN or infinite component (or one whose fitness is not finite), so a search never prefers it."""
     t = terms(model, cams, obs, pose, seg_weights, config, covered_fixed)
-    return _finite_fitness(pose, t.edge + t.silhouette)
+    return _finite_fitness(pose, t.total(config), worst_fitness(config, obs))
 
 
 WORST_FITNESS = 2.0
-"""The largest fitness (edge and silhouette terms are each at most 1): what a non-finite pose scores."""
+"""The largest two-term fitness (edge and silhouette terms are each at most 1): what a non-finite pose scores
+without a keypoint term (`worst_fitness`)."""
 
 
-def _finite_fitness(pose, f):
+def worst_fitness(config: FitnessConfig = FitnessConfig(), obs: Observations | None = None):
+    """The largest fitness under ``config`` for ``obs``: `WORST_FITNESS` (2), plus ``keypoint_weight`` where
+    ``obs`` has a keypoint with confidence (the keypoint term is at most 1); without keypoints exactly 2."""
+    if obs is None or obs.keypoints is None or config.keypoint_weight == 0:
+        return jnp.float32(WORST_FITNESS)
+    has = jnp.any(jnp.asarray(obs.keypoints)[..., 2] > 0)
+    return jnp.where(has, jnp.float32(WORST_FITNESS + float(config.keypoint_weight)), jnp.float32(WORST_FITNESS))
+
+
+def _finite_fitness(pose, f, worst=WORST_FITNESS):
     ok = jnp.all(jnp.isfinite(pose)) & jnp.isfinite(f)
-    return jnp.where(ok, f, jnp.float32(WORST_FITNESS))
+    return jnp.where(ok, f, jnp.asarray(worst, jnp.float32))
 
 
 def swarm_fitness(

@@ -54,6 +54,10 @@ __all__ = [
     "initialise",
     "read_openpose",
     "keypoint_seed",
+    "keypoints_to_joints",
+    "sequence_keypoints",
+    "triangulate_joints",
+    "dims_from_keypoints",
 ]
 
 # Winter (2009), Fig. 4.1: heights of joint centres above the sole and segment lengths, as fractions of the
@@ -509,6 +513,7 @@ def initialise(
     observe_config=None,
     dims: BodyDims | None = None,
     keypoints=None,
+    keypoint_lengths: bool = True,
     progress=None,
 ) -> Initialisation:
     """The pose and body of ``frame`` of ``seq`` from its images alone (see the module docstring).
@@ -519,7 +524,8 @@ def initialise(
     - `dims`: a known body (its lengths are kept; its radii are not re-calibrated); default: from the hull.
     - `keypoints`: an optional folder of OpenPose JSON files per camera (``DIR/<camera>/*.json``) or an array
       (C, K, 3) of one frame's BODY_25(B) keypoints (x, y, confidence): their triangulation seeds one more
-      hypothesis (`keypoint_seed`).
+      hypothesis (`keypoint_seed`); a folder's keypoints also enter the search's fitness (its keypoint term) and,
+      with `keypoint_lengths`, give the body lengths (`dims_from_keypoints` over the first 30 frames).
     - `progress`: a callable taking one line of text (e.g. ``print``), or None.
     """
     from .calibrate import calibrate_radii
@@ -531,10 +537,21 @@ def initialise(
     config = DEFAULT_CONFIG if config is None else config
     tracking = TrackerConfig() if tracking is None else tracking
     oc = ObserveConfig() if observe_config is None else observe_config
-    obs = frame_observations(seq, frame, oc, tracking.fitness.coverage_points)
+    track = None
+    if isinstance(keypoints, (str, Path)):
+        track = sequence_keypoints(seq, keypoints, range(frame, min(frame + 30, seq.n_frames)))
+    obs = frame_observations(
+        seq, frame, oc, tracking.fitness.coverage_points, keypoints=None if track is None else track[0]
+    )
     hull = visual_hull(seq, frame, voxel_mm=config.voxel_mm, coarse_factor=config.coarse_factor, observe_config=oc)
     given = dims is not None
     dims = dims_from_height(hull.height_mm) if dims is None else dims
+    if not given and track is not None and keypoint_lengths:
+        kd, n_good = dims_from_keypoints(seq.cameras, track, dims)
+        if kd is not None:
+            dims = kd
+        say(f"body lengths from the keypoints of {n_good} of {len(track)} frames" if kd is not None else
+            f"body lengths from the stature: only {n_good} of {len(track)} frames triangulate every joint")  # fmt: skip
     say(
         f"visual hull: {len(hull.voxels)} voxels of {config.voxel_mm:g} mm, height {hull.height_mm:.0f} mm, "
         f"root ({', '.join(f'{v:.0f}' for v in hull.root)}) mm"
@@ -619,6 +636,8 @@ def read_openpose(folder, cameras, frame: int = 0) -> np.ndarray:
             kps = [np.asarray(p["pose_keypoints_2d"], np.float64).reshape(-1, 3) for p in people]
         except (OSError, ValueError, KeyError, TypeError) as e:
             raise ValueError(f"{files[frame]}: not an OpenPose keypoint file ({e})") from e
+        if any(not np.all(np.isfinite(k)) for k in kps):
+            raise ValueError(f"{files[frame]}: keypoints with NaN or infinite values (OpenPose writes 0 for unknown)")
         per_cam.append(kps)
     P = max((len(k) for k in per_cam), default=0)
     K = max((k.shape[0] for ks in per_cam for k in ks), default=25)
@@ -658,7 +677,7 @@ def keypoint_seed(seq, keypoints, frame: int, dims: BodyDims, min_confidence: fl
     from .joints import JOINT_NAMES
 
     if isinstance(keypoints, (str, Path)):
-        kp = _to_sequence_pixels(seq, read_openpose(keypoints, seq.camera_names, frame))
+        kp = _to_sequence_pixels(seq, read_openpose(keypoints, seq.camera_names, frame + _file_offset(seq)))
     else:
         kp = keypoints
     kp = np.asarray(kp, np.float64)
@@ -667,18 +686,7 @@ def keypoint_seed(seq, keypoints, frame: int, dims: BodyDims, min_confidence: fl
     fmt = "BODY_25B" if kp.shape[2] >= 25 and _looks_25b(kp) else "BODY_25"
     idx = _KP[fmt]
     cams = seq.cameras
-    C = kp.shape[0]
-    # choose one person per camera: coordinate ascent on how many detections the triangulation explains
-    choice = [0] * C
-    for c in list(range(C)) * 2:  # two sweeps: the first sweep's early cameras chose among the others' defaults
-        best, best_score = choice[c], -np.inf
-        for p in range(kp.shape[1]):
-            trial = choice.copy()
-            trial[c] = p
-            score = _support(cams, kp, trial, idx, min_confidence)
-            if score > best_score:
-                best, best_score = p, score
-        choice[c] = best
+    choice = _choose_people(cams, kp, idx, min_confidence)
     X = _joints3d(cams, kp, choice, idx, min_confidence)
     need = ("lhip", "rhip", "lshoulder", "rshoulder")
     if any(not np.all(np.isfinite(X[n])) for n in need):
@@ -716,11 +724,16 @@ def _to_sequence_pixels(seq, kp: np.ndarray) -> np.ndarray:
     doc = None if getattr(seq, "path", None) is None else read_import_report(seq.path)
     if doc is None:
         return kp
+    from .capture import source_to_output_pixels
+
     rows = {r["camera"]: r for r in doc.get("cameras", [])}
     out = np.array(kp, np.float64, copy=True)
     for c, cam in enumerate(seq.camera_names):
         r = rows.get(cam)
-        if r is None or not r.get("source_size") or not r.get("size"):
+        if r is not None and r.get("source_box") and r.get("output_box"):  # what the import did, exactly
+            out[c] = source_to_output_pixels(out[c], r["source_box"], r["output_box"])
+            continue
+        if r is None or not r.get("source_size") or not r.get("size"):  # an import from before the boxes
             continue
         (W, H), scale = r["size"], float(doc.get("scale", 1.0))
         out[c] = to_calibrated_pixels(out[c], r["source_size"], (W, H))
@@ -728,6 +741,144 @@ def _to_sequence_pixels(seq, kp: np.ndarray) -> np.ndarray:
         out[c][..., 0] = (out[c][..., 0] + 0.5) * sx - 0.5
         out[c][..., 1] = (out[c][..., 1] + 0.5) * sy - 0.5
     return out
+
+
+def _choose_people(cams, kp, idx, min_confidence) -> list[int]:
+    """One person per camera (kp: (C, P, K, 3)): coordinate ascent on how many detections the triangulation
+    explains (`_support`)."""
+    C = kp.shape[0]
+    choice = [0] * C
+    if kp.shape[1] == 1:
+        return choice
+    for c in list(range(C)) * 2:  # two sweeps: the first sweep's early cameras chose among the others' defaults
+        best, best_score = choice[c], -np.inf
+        for p in range(kp.shape[1]):
+            trial = choice.copy()
+            trial[c] = p
+            score = _support(cams, kp, trial, idx, min_confidence)
+            if score > best_score:
+                best, best_score = p, score
+        choice[c] = best
+    return choice
+
+
+def _file_offset(seq) -> int:
+    """The index of the keypoint file of the sequence's frame 0: the first source frame an import took
+    (``capture/report.yaml``'s ``frames``), else 0."""
+    from .capture import read_import_report
+
+    doc = None if getattr(seq, "path", None) is None else read_import_report(seq.path)
+    frames = None if doc is None else doc.get("frames")
+    return int(frames[0]) if isinstance(frames, list) and frames and isinstance(frames[0], int) else 0
+
+
+def keypoints_to_joints(kp: np.ndarray, fmt: str, min_confidence: float = 0.3) -> np.ndarray:
+    """One person's OpenPose keypoints (..., 25, 3) → the model's 15 joints (..., 15, 3) as 2D keypoints (x, y,
+    confidence; confidence 0 below ``min_confidence`` or unknown).
+
+    # NOTE: the mapping (BODY_25 and BODY_25B alike; as `apsojax.reference.joints15` for the reference): the
+    # limb joints are the keypoints of the same name, pelvis = mid(LHip, RHip), thorax = Neck, head = mid(LEar,
+    # REar) (the model's head joint is the head's centre; Nose is on the face and BODY_25B's Head the top of the
+    # head, so neither is used). A midpoint's confidence is the smaller of its two. A detector's hips sit a few
+    # cm off the hip-joint centres: the term's robust ρ and its sigma allow for that.
+    """
+    from .joints import JOINT_NAMES
+
+    kp = np.asarray(kp, np.float64)
+    idx = dict(_KP[fmt])
+    idx.update({"lear": 18, "rear": 17, "nose": 0} if fmt == "BODY_25" else {"lear": 3, "rear": 4, "nose": 0})
+    conf = np.where(np.isfinite(kp[..., 2]) & (kp[..., 2] >= min_confidence), kp[..., 2], 0.0)
+
+    def one(n):
+        return kp[..., idx[n], :2], conf[..., idx[n]]
+
+    def mid(a, b):
+        (xa, ca), (xb, cb) = one(a), one(b)
+        return 0.5 * (xa + xb), np.minimum(ca, cb)
+
+    out = np.zeros(kp.shape[:-2] + (len(JOINT_NAMES), 3))
+    for j, n in enumerate(JOINT_NAMES):
+        x, c = mid("lhip", "rhip") if n == "pelvis" else one("neck") if n == "thorax" else (
+            mid("lear", "rear") if n == "head" else one(n))  # fmt: skip
+        out[..., j, :2] = np.where(c[..., None] > 0, x, 0.0)
+        out[..., j, 2] = c
+    return out
+
+
+def sequence_keypoints(seq, folder, frames=None, min_confidence: float = 0.3, progress=None) -> np.ndarray:
+    """The 2D keypoints of the model's 15 joints for ``frames`` (default: all) of ``seq``, (T, C, 15, 3) in the
+    sequence's pixels (x, y, confidence), from OpenPose JSON files ``folder/<camera>/*.json`` (BODY_25 or
+    BODY_25B; detected on the source videos of an import, mapped by the import's boxes): per frame the person of
+    each camera whose keypoints agree best with the other views (`keypoint_seed`'s choice). What
+    `apsojax.driver.Tracker.keypoints` holds. A frame past the last file of a camera has none (confidence 0);
+    a file that is not OpenPose JSON, or holds NaN / infinite values, is a ValueError naming it."""
+    frames = range(seq.n_frames) if frames is None else frames
+    offset = _file_offset(seq)
+    counts = [len(list((Path(folder) / cam).glob("*.json"))) for cam in seq.camera_names]
+    out = []
+    for f in frames:
+        if int(f) + offset >= min(counts):  # no file for this frame in some camera: no keypoints there
+            out.append(np.zeros((seq.cameras.n, 15, 3)))
+            continue
+        kp = _to_sequence_pixels(seq, read_openpose(folder, seq.camera_names, int(f) + offset))
+        fmt = "BODY_25B" if kp.shape[2] >= 25 and _looks_25b(kp) else "BODY_25"
+        if kp.shape[2] < 25:
+            raise ValueError(f"{folder}: frame {f}: {kp.shape[2]} keypoints per person, expected 25 (BODY_25/25B)")
+        choice = _choose_people(seq.cameras, kp, _KP[fmt], min_confidence)
+        out.append(keypoints_to_joints(kp[np.arange(kp.shape[0]), choice], fmt, min_confidence))
+        if progress is not None and len(out) % 25 == 0:
+            progress(f"keypoints: {len(out)} of {len(frames)} frames")
+    return np.stack(out).astype(np.float32) if out else np.zeros((0, seq.cameras.n, 15, 3), np.float32)
+
+
+def triangulate_joints(cams: Cameras, kp: np.ndarray, tol_px: float | None = None) -> np.ndarray:
+    """The 15 joints (15, 3) of one frame's joint keypoints (C, 15, 3): DLT of the views with confidence,
+    the view that reprojects furthest dropped while more than ``tol_px`` off (default 2% of the image's longer
+    side), NaN where fewer than 2 consistent views remain."""
+    tol = 0.02 * max(cams.image_size) if tol_px is None else tol_px
+    kp = np.asarray(kp, np.float64)
+    ok = kp[..., 2] > 0
+    uv = np.where(ok[..., None], kp[..., :2], 0.0)
+    for _ in range(kp.shape[0]):
+        X = _triangulate(cams, uv, ok)
+        good = np.isfinite(X).all(1)
+        proj, valid = (np.asarray(a) for a in project(cams, jnp.asarray(np.where(good[:, None], X, 0.0), jnp.float32)))
+        err = np.where(ok & valid & good[None], np.linalg.norm(proj - uv, axis=-1), 0.0)
+        err = np.where(ok & ~(valid & good[None]), np.inf, err)
+        worst = np.argmax(err, 0)
+        bad = err[worst, np.arange(err.shape[1])] > tol
+        if not bad.any():
+            return X
+        ok[worst[bad], np.flatnonzero(bad)] = False
+    return np.full((kp.shape[1], 3), np.nan)
+
+
+def dims_from_keypoints(cams: Cameras, track: np.ndarray, base: BodyDims, min_frames: int = 3):
+    """Body lengths from triangulated joint keypoints (T, C, 15, 3) (`sequence_keypoints` of the first frames):
+    per frame where every joint triangulates consistently (`triangulate_joints`), the joint distances of
+    `BodyDims.from_joints`; per length the median over those frames, clipped to [0.75, 1.33] of ``base``'s (the
+    height rule's: sane proportions). Thigh, shin, upper arm, forearm, torso, clavicle (shoulder width),
+    shoulder drop and hip width are taken; neck + head, head radius, hand and foot, and the radii, stay
+    ``base``'s. None with fewer than ``min_frames`` such frames.
+
+    # NOTE: the detector's hips and neck are not joint centres (a few cm off), so torso and hip width are the
+    # least sure; the clip keeps a bad median from making an impossible body.
+    """
+    keys = ("thigh", "shin", "upper_arm", "forearm", "torso", "clavicle", "hip_half_width")
+    per = []
+    for kp in track:
+        X = triangulate_joints(cams, kp)
+        if np.isfinite(X).all():
+            per.append(BodyDims.from_joints(X).lengths)
+    if len(per) < min_frames:
+        return None, len(per)
+    L = dict(base.lengths)
+    for k in keys:
+        v = float(np.median([p[k] for p in per]))
+        L[k] = float(np.clip(v, 0.75 * base.lengths[k], 1.33 * base.lengths[k]))
+    drop = float(np.median([p["shoulder_drop"] for p in per]))
+    L["shoulder_drop"] = float(np.clip(drop, -30.0, 45.0))
+    return BodyDims(L, base.radii), len(per)
 
 
 def _looks_25b(kp) -> bool:

@@ -26,6 +26,8 @@ from typing import TYPE_CHECKING, Literal, NamedTuple
 import cv2
 import numpy as np
 
+from .joints import JOINT_NAMES
+
 if TYPE_CHECKING:
     from .cameras import Cameras
     from .fitness import Observations
@@ -937,8 +939,12 @@ def undistort_maps(maps: np.ndarray, cams: Cameras) -> np.ndarray:
     return out
 
 
-def device_observations(observation: Observation, cams: Cameras) -> Observations:
+def device_observations(observation: Observation, cams: Cameras, keypoints: np.ndarray | None = None) -> Observations:
     """An :class:`apsojax.observe.Observation` (numpy) as the fitness's device arrays.
+
+    ``keypoints`` (C, 15, 3): the frame's 2D keypoints of the model's joints in the sequence's pixels (x, y,
+    confidence; see `apsojax.initialise.sequence_keypoints`), undistorted here like the coverage samples; None
+    gives confidence 0 everywhere (the keypoint term is then exactly 0, in the same compiled program).
 
     Distortion is removed here, once per frame on the host, so the kernel never applies it per sample: the
     silhouette and edge maps are resampled to each camera's pinhole image (:func:`undistort_maps`), and the
@@ -956,14 +962,25 @@ def device_observations(observation: Observation, cams: Cameras) -> Observations
         norm[c] = cv2.undistortPoints(pts[c].reshape(-1, 1, 2), Ks[c], dists[c]).reshape(-1, 2)
     valid = np.asarray(observation.coverage_valid, bool) & np.all(np.isfinite(norm), -1)
     views = np.ones(cams.n, bool) if observation.view_valid is None else np.asarray(observation.view_valid, bool)
+    kp = np.zeros((cams.n, len(JOINT_NAMES), 3), np.float32)
+    if keypoints is not None:
+        given = np.asarray(keypoints, np.float64)
+        if given.shape != kp.shape:
+            raise ValueError(f"keypoints of shape {given.shape}, expected {kp.shape} (cameras, joints, x/y/confidence)")
+        for c in range(cams.n):
+            kn = cv2.undistortPoints(np.nan_to_num(given[c, :, :2]).reshape(-1, 1, 2), Ks[c], dists[c]).reshape(-1, 2)
+            conf = np.where(np.isfinite(given[c]).all(-1) & np.isfinite(kn).all(-1), given[c, :, 2], 0.0)
+            kp[c, :, :2] = np.where(conf[:, None] > 0, kn, 0.0)
+            kp[c, :, 2] = np.clip(conf, 0.0, None)
     arrays = (
         np.asarray(undistort_maps(observation.silhouette, cams), np.uint8),
         np.asarray(undistort_maps(observation.edges, cams), np.uint8),
         np.where(valid[..., None], norm, 0.0).astype(np.float32),
         valid,
         views.astype(np.float32),  # always an array (1: scored, 0: lost), so a lost view does not recompile
+        kp,  # always an array too (confidence 0: no keypoints), so keypoints do not recompile either
     )
-    return Observations(*jax.device_put(arrays))  # one transfer call for the five (~0.3 ms less than five)
+    return Observations(*jax.device_put(arrays))  # one transfer call for the six (~0.3 ms less than six)
 
 
 def warn_lost(lost: tuple[str, ...]) -> None:
@@ -979,13 +996,14 @@ def frame_observations(
     coverage_points: int,
     cams: Cameras | None = None,
     lost: list[str] | None = None,
+    keypoints: np.ndarray | None = None,
 ) -> Observations:
     """:func:`observe` of one frame, then :func:`device_observations` for ``cams`` (default: the sequence's):
-    what the fitness reads for that frame. Each lost view's line (`Observation.lost`) is appended to ``lost``
-    when given, else warned (`LostViewWarning`)."""
+    what the fitness reads for that frame (``keypoints``: the frame's (C, 15, 3), or None). Each lost view's
+    line (`Observation.lost`) is appended to ``lost`` when given, else warned (`LostViewWarning`)."""
     obs = observe(seq, frame, config, coverage_points=coverage_points)
     if lost is None:
         warn_lost(obs.lost)
     else:
         lost.extend(obs.lost)
-    return device_observations(obs, seq.cameras if cams is None else cams)
+    return device_observations(obs, seq.cameras if cams is None else cams, keypoints)

@@ -254,3 +254,25 @@ def test_cli_skips_and_records_lost_views(seqs, api_runs, capfd):
     assert run.summary["frames_with_skipped_views"] == 2
     assert run.summary["skipped_views"] == [[2, "cam2"], [3, "cam0"]]
     assert run.info["config"]["observe"]["missing_views"] == "skip"
+
+
+def test_keypoints_on_some_frames_do_not_recompile(seqs, api_runs):
+    """2D keypoints (the fitness's keypoint term) on frame 2 only: the same compiled frame program as frames
+    without any (confidence 0), and the keypoints pull the track (issue 10)."""
+    from apsojax.cameras import project
+
+    d, good, _ = seqs
+    ref = api_runs[0]
+    seq = load_sequence(good)
+    tracker = load_config(d / "tiny.yaml").tracker(seq)
+    pose0 = tracker.pose_from_ground_truth(seq, 0)
+    kp = np.zeros((seq.n_frames, seq.cameras.n, 15, 3), np.float32)
+    shifted = np.asarray(seq.ground_truth[2]) + np.array([150.0, 0.0, 0.0])  # keypoints 15 cm off the truth
+    uv, _ = project(seq.cameras, jnp.asarray(shifted, jnp.float32))
+    kp[2, ..., :2], kp[2, ..., 2] = np.asarray(uv), 1.0
+    tracker.keypoints = kp
+    with count_compiles() as counts:
+        res = tracker.run(seq, pose0, trials=2, seed=1, progress=False)
+    assert frame_compiles(counts) <= 1
+    np.testing.assert_array_equal(res.poses[:, 0], ref.poses[:, 0])  # frame 1: no keypoints, as before
+    assert not np.array_equal(res.poses[:, 1], ref.poses[:, 1])  # frame 2: the keypoint term moved it

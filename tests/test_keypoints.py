@@ -1,0 +1,173 @@
+"""The 2D keypoint cue (issue 10): its fitness term, the joint mapping, lengths from keypoints, the CLI flag."""
+
+import json
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from apsojax import fitness as F
+from apsojax.body import Body, BodyDims, joint_positions
+from apsojax.cameras import project
+from apsojax.fitness import FitnessConfig, make_model
+from apsojax.hierarchy import hpso_hierarchy
+
+CFG = FitnessConfig(surface_points=200, edge_points=200, coverage_points=32)
+# jitted once each (the configuration static), so the tests do not run the kernel op by op
+swarm_fitness, terms, coverage = (eqx.filter_jit(f) for f in (F.swarm_fitness, F.terms, F.coverage))
+fixed_part, partial_swarm_fitness = eqx.filter_jit(F.fixed_part), eqx.filter_jit(F.partial_swarm_fitness)
+
+
+@pytest.fixture(scope="module")
+def rig(example_seq):
+    """The example's cameras, frame 0's observations (no keypoints: confidence 0), a body from its ground truth
+    and the IK pose of frame 0."""
+    from apsojax import Tracker
+    from apsojax.ik import fit_pose
+
+    gt = np.asarray(example_seq.ground_truth)
+    dims = BodyDims.from_joints(gt[0])
+    tr = Tracker(example_seq.cameras, dims, up=example_seq.up)
+    obs = tr.observations(example_seq, 0)
+    pose = np.asarray(fit_pose(tr.body, gt[0]).pose, np.float32)
+    return example_seq.cameras, tr.body, make_model(tr.body, CFG), obs, pose
+
+
+def _pixels(cams, body, pose):
+    """The joints of ``pose`` projected: (C, 15, 3) pixels with confidence 1."""
+    uv, _ = project(cams, joint_positions(body, jnp.asarray(pose)))
+    return np.concatenate([np.asarray(uv, np.float64), np.ones(np.asarray(uv).shape[:2] + (1,))], -1)
+
+
+def _with_keypoints(obs, cams, kp):
+    """``obs`` with the keypoints ``kp`` (C, 15, 3 pixels), undistorted as `device_observations` does."""
+    import cv2
+
+    out = np.zeros(kp.shape, np.float32)
+    for c in range(cams.n):
+        K, d = np.asarray(cams.K[c], np.float64), np.asarray(cams.dist[c], np.float64)
+        out[c, :, :2] = cv2.undistortPoints(kp[c, :, :2].reshape(-1, 1, 2), K, d).reshape(-1, 2)
+        out[c, :, 2] = kp[c, :, 2]
+    return obs._replace(keypoints=jnp.asarray(out))
+
+
+def test_keypoint_term_prefers_the_pose_on_its_keypoints(rig):
+    cams, body, model, obs, pose = rig
+    kp_obs = _with_keypoints(obs, cams, _pixels(cams, body, pose))
+    shifted = pose.copy()
+    shifted[0] += 80.0  # 8 cm along x
+    far = pose.copy()
+    far[:3] -= 1e6  # far behind every camera: finite, the worst keypoint term
+    poses = jnp.asarray(np.stack([pose, shifted, far]))
+    t = [terms(model, cams, kp_obs, p, None, CFG) for p in poses]
+    assert float(t[0].keypoint) < 1e-3 < float(t[1].keypoint) < float(t[2].keypoint) <= 1.0
+    f = np.asarray(swarm_fitness(model, cams, kp_obs, poses, None, CFG))
+    assert np.all(np.isfinite(f)) and f[0] < f[1]
+    # the same difference as the keypoint term alone makes it: the other terms do not see keypoints
+    f0 = np.asarray(swarm_fitness(model, cams, obs, poses, None, CFG))
+    np.testing.assert_allclose(f - f0, CFG.keypoint_weight * np.array([float(x.keypoint) for x in t]), atol=1e-5)
+    # a NaN pose scores the worst fitness, which with keypoints is 2 + keypoint_weight
+    nan = np.asarray(swarm_fitness(model, cams, kp_obs, jnp.full((1, 31), jnp.nan), None, CFG))
+    assert nan[0] == pytest.approx(2.0 + CFG.keypoint_weight) and nan[0] >= f.max()
+
+
+def test_zero_confidence_is_bit_identical_to_no_keypoints(rig):
+    cams, body, model, obs, pose = rig
+    assert obs.keypoints is not None and not np.any(np.asarray(obs.keypoints)[..., 2])  # always an array
+    none = obs._replace(keypoints=None)
+    rng = np.random.default_rng(0)
+    poses = jnp.asarray(pose + rng.normal(0, 0.05, (16, 31)).astype(np.float32) * (np.arange(31) >= 3))
+    a = np.asarray(swarm_fitness(model, cams, obs, poses, None, CFG))
+    b = np.asarray(swarm_fitness(model, cams, none, poses, None, CFG))
+    np.testing.assert_array_equal(a, b)
+    off = FitnessConfig(surface_points=200, edge_points=200, coverage_points=32, keypoint_weight=0.0)
+    c = np.asarray(swarm_fitness(model, cams, obs, poses, None, off))
+    np.testing.assert_array_equal(a, c)
+
+
+def test_partial_fitness_has_the_keypoint_term_of_the_scored_joints(rig):
+    cams, body, model, obs, pose = rig
+    kp_obs = _with_keypoints(obs, cams, _pixels(cams, body, pose))
+    h = hpso_hierarchy("placed")
+    rng = np.random.default_rng(1)
+    for g in h.groups[:2]:
+        k = g.start
+        w = h.seg_weights[k]
+        idx, valid = jnp.asarray(g.seg_index[0]), jnp.asarray(g.seg_valid[0])
+        fp = fixed_part(model, cams, kp_obs, jnp.asarray(pose), w, idx, valid, CFG)
+        moved = np.asarray(h.dof_index[k])[np.asarray(h.dof_valid[k])]
+        P = np.tile(pose, (8, 1))
+        P[:, moved] += rng.normal(0, 0.1, (8, len(moved)))
+        P = jnp.asarray(P, jnp.float32)
+        cov = coverage(model, cams, kp_obs, jnp.asarray(pose), w <= 0)
+        full = np.asarray(swarm_fitness(model, cams, kp_obs, P, w, CFG, cov))
+        part = np.asarray(partial_swarm_fitness(model, cams, kp_obs, P, fp, CFG))
+        np.testing.assert_allclose(part, full, atol=2e-6)
+        kps = np.array([float(terms(model, cams, kp_obs, p, w, CFG, cov).keypoint) for p in P])
+        assert np.all(kps > 0)  # the moved joints are off their keypoints
+
+
+def test_keypoint_mapping_and_bad_files(tmp_path):
+    from apsojax.initialise import keypoints_to_joints, read_openpose
+    from apsojax.joints import JOINT_NAMES
+    from apsojax.reference import BODY_25B
+
+    kp = np.zeros((25, 3))
+    kp[:, 0] = np.arange(25) * 10.0
+    kp[:, 1] = 5.0
+    kp[:, 2] = 0.9
+    kp[BODY_25B.index("LEar"), 2] = 0.5
+    j = keypoints_to_joints(kp, "BODY_25B")
+    J = {n: j[i] for i, n in enumerate(JOINT_NAMES)}
+    assert J["head"][0] == pytest.approx(0.5 * 10 * (BODY_25B.index("LEar") + BODY_25B.index("REar")))
+    assert J["head"][2] == 0.5  # a midpoint's confidence is the smaller one
+    assert J["thorax"][0] == 10 * BODY_25B.index("Neck") and J["lknee"][0] == 10 * BODY_25B.index("LKnee")
+    kp[BODY_25B.index("RHip"), 2] = 0.1  # below the threshold: unknown, and so is the pelvis
+    j = keypoints_to_joints(kp, "BODY_25B")
+    assert j[JOINT_NAMES.index("rhip"), 2] == 0 and j[JOINT_NAMES.index("pelvis"), 2] == 0
+    # NaN or infinite keypoints in a file: a clear error naming it
+    (tmp_path / "cam0").mkdir()
+    bad = tmp_path / "cam0" / "f_000000.json"
+    bad.write_text(json.dumps({"people": [{"pose_keypoints_2d": [float("nan")] * 75}]}))
+    with pytest.raises(ValueError, match=r"f_000000\.json: keypoints with NaN"):
+        read_openpose(tmp_path, ["cam0"], 0)
+
+
+def test_lengths_from_keypoints_on_a_synthetic_rig(example_seq):
+    from apsojax.ik import fit_pose
+    from apsojax.initialise import dims_from_height, dims_from_keypoints
+
+    cams = example_seq.cameras
+    gt = np.asarray(example_seq.ground_truth)
+    truth = BodyDims.from_joints(gt[0])
+    body = Body.create(truth, up=example_seq.up)
+    track, want = [], []
+    for f in range(4):
+        pose = np.asarray(fit_pose(body, gt[f]).pose)
+        track.append(_pixels(cams, body, pose))
+        want.append(BodyDims.from_joints(np.asarray(joint_positions(body, jnp.asarray(pose)))).lengths)
+    base = dims_from_height(truth.height * 1.1)  # a wrong stature: the keypoints must win
+    got, n = dims_from_keypoints(cams, np.stack(track), base)
+    assert n == 4
+    for k in ("thigh", "shin", "upper_arm", "forearm", "torso", "clavicle", "hip_half_width"):
+        expect = np.median([w[k] for w in want])  # the model's own joint distances, seen only through the cameras
+        assert got.lengths[k] == pytest.approx(expect, abs=3.0), k
+        assert abs(base.lengths[k] - expect) > 3.0 or k in ("clavicle", "hip_half_width"), k
+    assert got.radii == base.radii
+    # too few frames with every joint: none (the caller keeps the stature's lengths)
+    thin = np.stack(track)
+    thin[..., 0, 2] = 0.0
+    assert dims_from_keypoints(cams, thin, base)[0] is None
+
+
+def test_cli_keypoint_flags():
+    from apsojax.cli import build_parser
+
+    parse = build_parser().parse_args
+    assert parse(["track", "S", "--out", "R"]).keypoint_lengths is True
+    assert parse(["track", "S", "--out", "R", "--no-keypoint-lengths"]).keypoint_lengths is False
+    with pytest.raises(ValueError, match="keypoint_weight"):
+        FitnessConfig(keypoint_weight=float("nan"))
+    with pytest.raises(ValueError, match="keypoint_sigma_px"):
+        FitnessConfig(keypoint_sigma_px=0.0)
