@@ -857,14 +857,14 @@ def dims_from_keypoints(cams: Cameras, track: np.ndarray, base: BodyDims, min_fr
     """Body lengths from triangulated joint keypoints (T, C, 15, 3) (`sequence_keypoints` of the first frames):
     per frame where every joint triangulates consistently (`triangulate_joints`), the joint distances of
     `BodyDims.from_joints`; per length the median over those frames, clipped to [0.75, 1.33] of ``base``'s (the
-    height rule's: sane proportions). Thigh, shin, upper arm, forearm, torso, clavicle (shoulder width),
-    shoulder drop and hip width are taken; neck + head, head radius, hand and foot, and the radii, stay
-    ``base``'s. None with fewer than ``min_frames`` such frames.
+    height rule's: sane proportions). Thigh, shin, upper arm, forearm, torso, neck + head (thorax to mid-ears),
+    clavicle (shoulder width), shoulder drop and hip width are taken; head radius, hand and foot, and the radii,
+    stay ``base``'s. None with fewer than ``min_frames`` such frames.
 
     # NOTE: the detector's hips and neck are not joint centres (a few cm off), so torso and hip width are the
     # least sure; the clip keeps a bad median from making an impossible body.
     """
-    keys = ("thigh", "shin", "upper_arm", "forearm", "torso", "clavicle", "hip_half_width")
+    keys = ("thigh", "shin", "upper_arm", "forearm", "torso", "neck_head", "clavicle", "hip_half_width")
     per = []
     for kp in track:
         X = triangulate_joints(cams, kp)

@@ -147,13 +147,14 @@ def test_lengths_from_keypoints_on_a_synthetic_rig(example_seq):
         pose = np.asarray(fit_pose(body, gt[f]).pose)
         track.append(_pixels(cams, body, pose))
         want.append(BodyDims.from_joints(np.asarray(joint_positions(body, jnp.asarray(pose)))).lengths)
-    base = dims_from_height(truth.height * 1.1)  # a wrong stature: the keypoints must win
+    base = dims_from_height(truth.height)  # Winter's proportions are not this skeleton's: the keypoints must win
     got, n = dims_from_keypoints(cams, np.stack(track), base)
     assert n == 4
-    for k in ("thigh", "shin", "upper_arm", "forearm", "torso", "clavicle", "hip_half_width"):
-        expect = np.median([w[k] for w in want])  # the model's own joint distances, seen only through the cameras
-        assert got.lengths[k] == pytest.approx(expect, abs=3.0), k
-        assert abs(base.lengths[k] - expect) > 3.0 or k in ("clavicle", "hip_half_width"), k
+    keys = ("thigh", "shin", "upper_arm", "forearm", "torso", "neck_head", "clavicle", "hip_half_width")
+    expect = {k: np.median([w[k] for w in want]) for k in keys}  # the model's joint distances, seen by the cameras
+    for k in keys:
+        assert got.lengths[k] == pytest.approx(expect[k], abs=3.0), k
+    assert sum(abs(base.lengths[k] - expect[k]) > 10.0 for k in keys) >= 3
     assert got.radii == base.radii
     # too few frames with every joint: none (the caller keeps the stature's lengths)
     thin = np.stack(track)
