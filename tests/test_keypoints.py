@@ -172,3 +172,29 @@ def test_cli_keypoint_flags():
         FitnessConfig(keypoint_weight=float("nan"))
     with pytest.raises(ValueError, match="keypoint_sigma_px"):
         FitnessConfig(keypoint_sigma_px=0.0)
+
+
+def test_one_pixel_mapping_from_the_import_boxes(tmp_path):
+    """Keypoints on the source video go to the sequence's pixels by the import's recorded boxes (the mapping
+    the import's person masks use too), for a letterbox and for a crop alike."""
+    from types import SimpleNamespace
+
+    import yaml
+
+    from apsojax.capture import source_to_output_pixels
+    from apsojax.initialise import _to_sequence_pixels
+
+    pts = np.array([[0.0, 7.0, 0.9], [1079.0, 1912.0, 0.8], [539.5, 959.5, 1.0]])
+    out = source_to_output_pixels(pts, (0, 7, 1080, 1913), (0, 0, 544, 960))  # the demo's cam01 at --scale 0.5
+    s = 544 / 1080
+    np.testing.assert_allclose(out[:, 0], (pts[:, 0] + 0.5) * s - 0.5)
+    np.testing.assert_allclose(out[:, 1], (pts[:, 1] - 7 + 0.5) * (960 / 1906) - 0.5)
+    np.testing.assert_array_equal(out[:, 2], pts[:, 2])
+    # a crop (the video is the calibrated frame's top-left 800 x 600, imported at half size): from the report
+    (tmp_path / "capture").mkdir()
+    row = {"camera": "c0", "source_size": [800, 600], "size": [1000, 600], "source_box": [0, 0, 800, 600],
+           "output_box": [0, 0, 400, 300]}  # fmt: skip
+    (tmp_path / "capture" / "report.yaml").write_text(yaml.safe_dump({"scale": 0.5, "cameras": [row]}))
+    seq = SimpleNamespace(path=tmp_path, camera_names=["c0"])
+    got = _to_sequence_pixels(seq, pts[None, None])
+    np.testing.assert_allclose(got[0, 0, :, :2], (pts[:, :2] + 0.5) * 0.5 - 0.5)
