@@ -441,4 +441,5 @@ def device_observations(observation: Observation, cams: Cameras) -> Observations
         coverage_xy=jnp.asarray(np.where(valid[..., None], norm, 0.0), jnp.float32),
         coverage_valid=jnp.asarray(valid),
         view_weight=jnp.ones(cams.n, jnp.float32),  # every view scored (the weights came with lost views)
+        keypoints=jnp.zeros((cams.n, 15, 3), jnp.float32),  # no keypoints (the array came with issue 10's term)
     )
