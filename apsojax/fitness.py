@@ -33,11 +33,13 @@ thresholds and the overlap reports of Table 4 use it).
 # side (so the same setting fits any --scale). ρ is bounded by 1, so a wrong or swapped detection costs at most
 # its confidence. The keypoints are `Observations.keypoints` (C, 15, 3): the model's 15 joints (JOINT_NAMES) in
 # normalised undistorted coordinates and a confidence; a frame (or a sequence) without keypoints has
-# confidence 0 everywhere and the term is exactly 0, so the fitness is bit-identical to the two-term one and
-# the same compiled program serves both. The OpenPose BODY_25 / BODY_25B -> joint mapping is done on the host
-# (`apsojax.initialise.keypoints_to_joints`). A joint behind a camera costs 1 (its full ρ) where its keypoint
-# has confidence; only the joints of the scored segments count (`JOINT_SEGMENT`), so a hierarchy step is not
-# pulled by limbs it does not place. WORST_FITNESS then is 2 + keypoint_weight (`worst_fitness`).
+# confidence 0 everywhere and the term is exactly 0, so the fitness is the two-term one (XLA fuses the program
+# with the term's arithmetic differently, which can round edge + silhouette by an ulp; the example's whole
+# track was bit for bit the same) and the same compiled program serves both. The OpenPose BODY_25 / BODY_25B
+# -> joint mapping is done on the host (`apsojax.initialise.keypoints_to_joints`). A joint behind a camera
+# costs 1 (its full ρ) where its keypoint has confidence; only the joints of the scored segments count
+# (`JOINT_SEGMENT`), so a hierarchy step is not pulled by limbs it does not place. The largest fitness is then
+# 2 + keypoint_weight (`worst_fitness`; exactly 2 without keypoints).
 """
 
 from __future__ import annotations
