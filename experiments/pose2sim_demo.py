@@ -149,12 +149,14 @@ def main(argv=None) -> int:
 
     seq_cams = yaml.safe_load((args.seq / "sequence.yaml").read_text())["cameras"]
     truth, trc_truth, info = build_reference(args.data, seq_cams)
-    gt = args.seq / "ground_truth" / "joints.npy"
-    gt.parent.mkdir(exist_ok=True)
-    np.save(gt, np.nan_to_num(truth).astype(np.float32))  # (no NaN here on the demo: unknown_joints == 0)
-    print(f"reference: {gt} ({info})")
-
-    if not args.eval_only:
+    if args.eval_only:
+        # only scored: the sequence is left as imported, so a later `apsojax track SEQ` still starts by itself
+        print(f"reference: triangulated keypoints ({info})")
+    else:
+        gt = args.seq / "ground_truth" / "joints.npy"
+        gt.parent.mkdir(exist_ok=True)
+        np.save(gt, np.nan_to_num(truth).astype(np.float32))  # (no NaN here on the demo: unknown_joints == 0)
+        print(f"reference: {gt} ({info})")
         cmd = ["apsojax", "track", str(args.seq), "--out", str(args.out), "--overwrite", "--no-progress",
                "--trials", str(args.trials), "--seed", str(args.seed)]  # fmt: skip
         if args.config:
