@@ -361,6 +361,7 @@ def _self_initialise(seq, cfg, *, start: int, keypoints=None, keypoint_lengths: 
     tracker.initialisation = res
     if track is not None and cfg.tracking.fitness.keypoint_weight > 0:
         tracker.keypoints = track
+        tracker.keypoint_source = str(Path(keypoints).resolve())  # summary.json's `keypoints`: --resume reads it
         seen = float(np.mean(track[..., 2] > 0))
         print(
             f"keypoint term while tracking: {len(track)} frames, {100 * seen:.0f}% of (frame, camera, joint) "
@@ -468,6 +469,19 @@ def _resume(args, seq, cfg, start: int, stop: int, out: Path):
     if pose0.shape != (31,) or not np.all(np.isfinite(pose0)):
         raise CLIError(f"{out / 'initial_pose.npy'}: not a finite pose of 31 values; the run cannot be resumed")
     tracker = cfg.tracker(seq, frame=start, dims=dims)
+    folder = info.get("keypoints")  # the run tracked with a keypoint term: the rest of it does too
+    if folder is not None:
+        if args.keypoints is False:
+            raise CLIError(f"{out}: --resume needs the run's own command: the run tracked with keypoints {folder}", 2)
+        if not Path(folder).is_dir():
+            raise CLIError(f"{folder}: missing; the run tracked with these keypoints and cannot be resumed without")
+        from .initialise import sequence_keypoints
+
+        try:
+            tracker.keypoints = sequence_keypoints(seq, folder)
+        except ValueError as e:
+            raise CLIError(_one_line(e)) from e
+        tracker.keypoint_source = folder
     return tracker, pose0, str(info.get("initial_pose", "")), dims, run
 
 
@@ -486,6 +500,7 @@ def _run_to_dir(args, seq, cfg, tracker, pose0, init_desc, dims, start, stop, ou
         meta.update(start=start, stop=stop, trials=args.trials, seed=args.seed, initial_pose=init_desc)
         if getattr(tracker, "initialisation", None) is not None:
             meta["initialisation"] = tracker.initialisation.info()
+        meta["keypoints"] = getattr(tracker, "keypoint_source", None)  # the folder of the fitness' keypoint term
         if resumed is None:
             writer = RunWriter(
                 out,

@@ -55,8 +55,14 @@ def test_a_four_step_hierarchy_tracks_the_example_end_to_end(example_seq, exampl
     assert res.quality.shape == (2, 4, 4) and res.result.shape == (2, 4, 4)
     np.testing.assert_array_equal(res.evaluations, 4 * 10 * 61 + 1)
     np.testing.assert_array_equal(res.result, 0)
-    # partial evaluation follows the user's steps: the same search as evaluating every scored segment
-    np.testing.assert_allclose(res.poses, runs[False].poses, atol=1e-3)
+    # partial evaluation follows the user's steps: the same search as evaluating every scored segment. The two
+    # programs' fitness values agree to float rounding (tests/test_partial.py checks the values themselves);
+    # since the keypoint term (issue 10) XLA fuses them differently, and an ulp that flips one comparison of a
+    # swarm sends the later frames' searches apart (measured: frames 1-2 equal, 0.006 mm at frame 3, 3.8 mm at
+    # frame 4 in one trial). So: the first frame is the same search, and the later ones track alike
+    np.testing.assert_allclose(res.poses[:, 0], runs[False].poses[:, 0], atol=1e-3)
+    gt = np.asarray(example_seq.ground_truth)[res.frames]
+    np.testing.assert_allclose(res.errors(gt), runs[False].errors(gt), atol=10.0)
     # the root, searched by the first two steps, is tracked (the walk moves the pelvis ~35 mm a frame)
     root = np.linalg.norm(res.poses[..., :3] - example_gt_poses[res.frames][None, :, :3], axis=-1)
     assert np.all(root < 30.0), root

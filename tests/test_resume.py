@@ -89,3 +89,22 @@ def test_resume_needs_a_run(runs, example_path):
     d, cfg = runs
     nothing = _track(example_path, cfg, d / "absent", "--resume")
     assert nothing.returncode == 2 and "no run to resume" in nothing.stderr
+
+
+def test_a_run_that_tracked_with_keypoints_resumes_only_with_them(runs, example_path, tmp_path):
+    import shutil
+
+    d, cfg = runs
+    out = tmp_path / "kp"
+    shutil.copytree(d / "ref", out)
+    info = json.loads((out / "summary.json").read_text())
+    assert info["keypoints"] is None  # a run without a keypoint term says so
+    gone = tmp_path / "pose2d_gone"
+    info.update(status="interrupted: test", keypoints=str(gone))  # as if it had tracked with a keypoint term
+    (out / "summary.json").write_text(json.dumps(info))
+    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    missing = _track(example_path, cfg, out, "--resume")
+    assert missing.returncode == 1 and str(gone) in missing.stderr and "cannot be resumed" in missing.stderr
+    without = _track(example_path, cfg, out, "--resume", "--no-keypoints")
+    assert without.returncode == 2 and "tracked with keypoints" in without.stderr
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before  # nothing touched

@@ -29,6 +29,9 @@ fitness:                      # the edge + silhouette fitness (§4.3); static si
   surface_points: 1000        # silhouette samples per view (>= 18, one per cone)
   edge_points: 1000           # outline samples per view, both sides together
   coverage_points: 128        # sampled image-silhouette pixels per view (symmetric term only)
+  keypoint_weight: 0.5        # weight of the 2D-keypoint term (ours; only where the sequence has keypoints: `track --keypoints`
+                              # or those the import used; without keypoints the term is 0): fitness = edge + silhouette + w * keypoint
+  keypoint_sigma_px: 10.0     # scale of the term's Geman-McClure distance, pixels per 1000 pixels of the image's longer side (ours)
 
 pso:                          # swarm coefficients (§3, eq. 1 and 2); arrays: changing them does not recompile
   c1: 2.0                     # cognitive acceleration (paper: c1 = c2 = 2)
