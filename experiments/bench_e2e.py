@@ -102,6 +102,12 @@ def measure(long: bool = False, repeats: int = 2, floor_repeats: int = 3, log=No
         walls: dict[int, list[float]] = {n: [] for n in sizes}
         compiled: list[float] = []
         per_frame = {}
+        # an untimed 3-frame run first: it fills the command line's compilation cache, so that no timed run pays
+        # the compilation the others skip (with a cold cache and --repeats 1, the 11-frame run compiled and the
+        # 101-frame run did not: (t(101) - t(11)) / 90 came out at a quarter of the true cost, RESULTS §12)
+        if log is not None:
+            log("end to end: an untimed 3-frame run (fills the compilation cache)")
+        track(seq, Path(tmp) / "warm", 3)
         for r in range(repeats):
             for n in sizes:
                 if log is not None:
