@@ -500,7 +500,7 @@ def _run_to_dir(args, seq, cfg, tracker, pose0, init_desc, dims, start, stop, ou
         meta.update(start=start, stop=stop, trials=args.trials, seed=args.seed, initial_pose=init_desc)
         if getattr(tracker, "initialisation", None) is not None:
             meta["initialisation"] = tracker.initialisation.info()
-        meta["keypoints"] = getattr(tracker, "keypoint_source", None)  # the folder of the fitness' keypoint term
+        meta["keypoints"] = tracker.keypoint_source  # the folder of the fitness' keypoint term
         if resumed is None:
             writer = RunWriter(
                 out,

@@ -192,6 +192,9 @@ class Tracker:
         """(frames, C, 15, 3) 2D keypoints of the model's joints in the sequence's pixels (x, y, confidence),
         e.g. `apsojax.initialise.sequence_keypoints`, or None: each frame's observations carry its row, and the
         fitness its keypoint term (`apsojax.fitness`); a frame past the end has none."""
+        self.keypoint_source = None
+        """The folder `keypoints` was read from, or None: a run folder records it (summary.json ``keypoints``)
+        so that ``apsojax track --resume`` reads the same keypoints again."""
 
     @classmethod
     def for_sequence(
