@@ -6,7 +6,8 @@ apsojax demo       [--frames N] [--trials K] [--seed S] [--method M] [--config F
 apsojax track      SEQ --out DIR [--method M] [--trials K] [--seed S] [--config FILE]
                    [--frames START:STOP] [--init-from-gt FRAME | --init-pose FILE] [--overwrite | --resume]
                    [--missing-views error|skip]     skip: a view lost at a frame is left out of that frame
-                   [--keypoints DIR]     (no ground truth, no --init-pose: the first frame from the images)
+                   [--keypoints DIR | --no-keypoints]   2D keypoints (OpenPose JSON): a fitness term while tracking,
+                                         and without ground truth or --init-pose a cue of the first frame
 apsojax thresholds SEQ --out FILE [--config FILE] [--frames START:STOP]     §6.2 from the ground truth
 apsojax compare    SEQ... [--trials 5] [--methods hpso apso pso apf] [--config FILE] [--out DIR] [--bootstrap 2000]
                    [--seed S] [--frames START:STOP] [--init-pose FILE]       Tables 3 and 4, bootstrap CIs
@@ -285,10 +286,6 @@ def _prepare(
     Without ground truth and without ``init_pose`` the first frame is found from the images
     (:func:`apsojax.initialise.initialise`)."""
     gt = seq.ground_truth
-    if keypoints not in (None, False) and (gt is not None or init_pose is not None or init_from_gt is not None):
-        raise CLIError(
-            "--keypoints is only used to initialise a sequence without ground truth and without --init-pose", 2
-        )
     if init_from_gt is not None:
         if gt is None:
             raise CLIError(
@@ -304,13 +301,60 @@ def _prepare(
             f"{seq.path}: the sequence has no ground truth to estimate the body from; set body: in the "
             "--config to a BodyDims YAML"
         )
+    folder = _keypoint_folder(seq, keypoints)  # checked before the body is estimated (a radius calibration)
     if init_pose is not None:
         pose0 = _read_pose(init_pose)
         tracker = cfg.tracker(seq, frame=start, pose=pose0)
+        _attach_keypoints(tracker, seq, folder, cfg)
         return tracker, pose0, f"pose file {init_pose}", tracker.dims
     frame = start if init_from_gt is None else init_from_gt
     tracker = cfg.tracker(seq, frame=frame)
+    _attach_keypoints(tracker, seq, folder, cfg)
     return tracker, tracker.pose_from_ground_truth(seq, frame), f"IK of ground-truth frame {frame}", tracker.dims
+
+
+def _keypoint_folder(seq, keypoints) -> str | None:
+    """The folder of 2D keypoints a run tracks with: ``--keypoints DIR``, else the import's (capture/report.yaml),
+    none with ``--no-keypoints`` (False). A given folder that is not one is a CLIError naming it."""
+    if keypoints is False:
+        return None
+    if keypoints is None:
+        keypoints = _imported_keypoints(seq)
+        if keypoints is not None:
+            print(f"{seq.path}: using the 2D keypoints the import used, {keypoints} (--no-keypoints: without)")
+    if keypoints is not None and not Path(keypoints).is_dir():
+        raise CLIError(f"--keypoints {keypoints}: not a folder (expected DIR/<camera>/*.json, OpenPose)", 2)
+    return keypoints
+
+
+def _attach_keypoints(tracker, seq, folder: str | None, cfg) -> None:
+    """Track with the keypoint term (`apsojax.fitness`, ``fitness.keypoint_weight``) of ``folder``'s keypoints,
+    also where the first frame came from the ground truth or a pose file (issue 10: a cue while tracking, not
+    only at the first frame). Nothing with no folder or a zero weight."""
+    import numpy as np
+
+    from .initialise import sequence_keypoints
+
+    if folder is None or cfg.tracking.fitness.keypoint_weight <= 0:
+        return
+    if not any(any((Path(folder) / cam).glob("*.json")) for cam in seq.camera_names):
+        raise CLIError(
+            f"--keypoints {folder}: no OpenPose JSON for any camera (expected {folder}/<camera>/*.json, cameras "
+            f"{', '.join(seq.camera_names)})",
+            2,
+        )
+    try:
+        track = sequence_keypoints(seq, folder)
+    except ValueError as e:
+        raise CLIError(_one_line(e)) from e
+    tracker.keypoints = track
+    tracker.keypoint_source = str(Path(folder).resolve())  # summary.json's `keypoints`: --resume reads it
+    seen = float(np.mean(track[..., 2] > 0))
+    print(
+        f"keypoint term while tracking: {len(track)} frames, {100 * seen:.0f}% of (frame, camera, joint) "
+        f"known (fitness.keypoint_weight {cfg.tracking.fitness.keypoint_weight:g}; --no-keypoints: without)",
+        flush=True,
+    )
 
 
 def _imported_keypoints(seq) -> str | None:
@@ -1030,9 +1074,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument(
         "--keypoints",
         metavar="DIR",
-        help="optional, without ground truth and --init-pose: OpenPose JSON files per camera "
-        "(DIR/<camera>/*.json) whose triangulation seeds one more hypothesis and gives the body lengths, and "
-        "whose every frame enters the fitness (fitness.keypoint_weight) while tracking (default: those "
+        help="optional: OpenPose JSON files per camera (DIR/<camera>/*.json) whose every frame enters the "
+        "fitness (fitness.keypoint_weight) while tracking; without ground truth and --init-pose their "
+        "triangulation also seeds one more first-frame hypothesis and gives the body lengths (default: those "
         "`apsojax import` used, if any)",
     )
     t.add_argument(

@@ -117,9 +117,12 @@ def test_cli_track_without_ground_truth_self_initialises(example_path, tmp_path,
     dims = BodyDims.from_yaml(out / "body.yaml")
     assert dims.height == pytest.approx(summary["initialisation"]["hull_height_mm"], rel=0.01)
     assert summary["initialisation"]["evaluations"] > 0
-    # --keypoints is refused where it would not be used, and a missing folder is named
+    # --keypoints with ground truth is a tracking cue too: a folder without keypoint files is refused, named,
+    # before anything is computed; so is a missing folder
     line = main(["track", str(example_path), "--out", str(tmp_path / "o2"), "--keypoints", str(tmp_path)])
-    assert line != 0 and "--keypoints" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert line != 0 and "no OpenPose JSON" in err and str(tmp_path) in err
+    assert not (tmp_path / "o2" / "summary.json").exists()
     rc = main(["track", str(seq), "--out", str(tmp_path / "o3"), "--keypoints", str(tmp_path / "nope")])
     assert rc != 0 and "nope" in capsys.readouterr().err
     assert not (tmp_path / "o3" / "summary.json").exists()

@@ -203,3 +203,41 @@ def test_one_pixel_mapping_from_the_import_boxes(tmp_path):
     seq = SimpleNamespace(path=tmp_path, camera_names=["c0"])
     got = _to_sequence_pixels(seq, pts[None, None])
     np.testing.assert_allclose(got[0, 0, :, :2], (pts[:, :2] + 0.5) * 0.5 - 0.5)
+
+
+def test_keypoints_are_a_tracking_cue_from_ground_truth_starts_too(example_seq, tmp_path, capsys):
+    """`track --keypoints DIR` on a sequence with ground truth (or with --init-pose) tracks with the keypoint
+    term: the folder's keypoints are attached to the tracker and named for summary.json; none with
+    --no-keypoints or a zero weight."""
+    from types import SimpleNamespace
+
+    from apsojax.cli import _attach_keypoints, _keypoint_folder
+    from apsojax.config import RunConfig, load_config
+
+    cams, names = example_seq.cameras, tuple(example_seq.camera_names)
+    gt = np.asarray(example_seq.ground_truth)
+    body25 = {1: 1, 3: 5, 4: 6, 5: 7, 6: 2, 7: 3, 8: 4, 9: 12, 10: 13, 11: 14, 12: 9, 13: 10, 14: 11}
+    for c, cam in enumerate(names):
+        (tmp_path / "kp" / cam).mkdir(parents=True)
+        for f in range(2):  # the first two frames only: the rest have no keypoints (confidence 0)
+            uv = np.asarray(project(cams, jnp.asarray(gt[f], jnp.float32))[0])[c]
+            k = np.zeros((25, 3))
+            for j, b in body25.items():
+                k[b] = (*uv[j], 0.9)
+            k[8] = (*(0.5 * (uv[9] + uv[12])), 0.9)
+            doc = {"people": [{"pose_keypoints_2d": k.ravel().tolist()}]}
+            (tmp_path / "kp" / cam / f"f.{f:04d}.json").write_text(json.dumps(doc))
+    folder = _keypoint_folder(example_seq, str(tmp_path / "kp"))
+    tracker = SimpleNamespace(keypoints=None, keypoint_source=None)
+    _attach_keypoints(tracker, example_seq, folder, RunConfig())
+    assert "keypoint term while tracking" in capsys.readouterr().out
+    kp = tracker.keypoints
+    assert kp.shape == (example_seq.n_frames, cams.n, 15, 3)
+    assert np.all(kp[:2, :, 0, 2] > 0) and np.all(kp[2:, ..., 2] == 0)
+    assert tracker.keypoint_source == str((tmp_path / "kp").resolve())
+    off = SimpleNamespace(keypoints=None, keypoint_source=None)
+    _attach_keypoints(off, example_seq, _keypoint_folder(example_seq, False), RunConfig())
+    zero = load_config(None, {"fitness.keypoint_weight": 0.0})
+    assert zero.tracking.fitness.keypoint_weight == 0.0
+    _attach_keypoints(off, example_seq, folder, zero)
+    assert off.keypoints is None and off.keypoint_source is None
