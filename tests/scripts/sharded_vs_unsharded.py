@@ -16,9 +16,15 @@ from apsojax.driver import trial_mesh
 from apsojax.fitness import FitnessConfig
 from apsojax.sequence import load_sequence
 
+# The suite's budget: less compile time. Both sides of every comparison are compiled alike, so the equalities
+# are unchanged (as in two_process.py).
+jax.config.update("jax_disable_most_optimizations", True)
+
 seq = load_sequence(apsojax.EXAMPLE)
+# the flat PSO (one step, 8 particles): what is tested is the trials' and chunks' placement on the devices, which
+# is the same for every method; the 12-step hierarchy only adds compile time here
 cfg = TrackerConfig(
-    method="hpso", n_particles=4, fitness=FitnessConfig(surface_points=100, edge_points=100, coverage_points=32)
+    method="pso", flat_particles=8, fitness=FitnessConfig(surface_points=100, edge_points=100, coverage_points=32)
 )
 tr = Tracker.for_sequence(seq, cfg, calibrate=False)
 one = jax.devices()[:1]
