@@ -143,6 +143,7 @@ class HPSOSettings:
     lost_floor: float = _setting(_CREATE["lost_floor"], ge=0)
     lost_warmup: int = _setting(_CREATE["lost_warmup"], ge=1)
     recover_scale: float = _setting(_CREATE["recover_scale"], gt=0)
+    velocity_gain: float = _setting(_CREATE["velocity_gain"], ge=0, le=2)
     anchor_gain: float = _setting(_CREATE["anchor_gain"], ge=0, le=1)
     anchor_radius: float = _setting(_CREATE["anchor_radius"], gt=0)
 
@@ -388,6 +389,7 @@ class RunConfig:
             lost_floor=self.hpso.lost_floor,
             lost_warmup=self.hpso.lost_warmup,
             recover_scale=self.hpso.recover_scale,
+            velocity_gain=self.hpso.velocity_gain,
             anchor_gain=self.hpso.anchor_gain,
             anchor_radius=self.hpso.anchor_radius,
         )

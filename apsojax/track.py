@@ -24,7 +24,12 @@ prediction of the velocity fitted online (``"ar"``: v_t ≈ a v_{t−1}, a ∈ [
 squares, so a DOF whose estimates only jitter gets a ≈ 0). With a prediction, particle 1 sits on the last
 estimate, so a step never ends worse than either. Each DOF's box is at least `box_growth` × its recent
 prediction error (exponentially weighted |estimate − centre|), at most `box_cap` A = 2 boxes: the region
-grows after large motion and shrinks back. With ``anchor="centroid"`` the root position follows the visual
+grows after large motion and shrinks back. Beside the last-pose particle, particle 4 (swarms of 6 or more) of
+every step sits on the constant-velocity hypothesis (`velocity_hypothesis`: last + `velocity_gain` × the last
+frame-to-frame change, on the step's DOFs), and the step's bounds widen to contain it: a punching arm or a kicking
+leg that moves on as it moved is found even where it moved further than the step's box, while the centre (and so
+the box) stays on the last estimate, which a reversing walk needs (RESULTS §1: a velocity-predicted *centre* cost
+the walk 18 mm). With ``anchor="centroid"`` the root position follows the visual
 evidence: it moves by the frame-to-frame shift of the silhouettes' centroid, triangulated from the views'
 image-silhouette samples (a least-squares intersection of the rays through each view's sample mean), so the
 pelvis cannot slide away from where the person is; ``anchor="torso"`` takes only the samples within the last
@@ -183,6 +188,7 @@ class TrackerParams(eqx.Module):
     lost_floor: Float[Array, ""]  # ... the deviation at least lost_floor × the running mean (relative floor)
     lost_warmup: Int[Array, ""]  # ... tested only from the frame with this many frames of statistics behind it
     recover_scale: Float[Array, ""]  # the recovery pass's boxes: × this (A = 2)
+    velocity_gain: Float[Array, ""]  # particle 4 (swarms of 6 or more) at last + velocity_gain × velocity (0: off)
     anchor_gain: Float[Array, ""]  # anchor: the centre's root moves by this × the centroid's shift
     anchor_radius: Float[Array, ""]  # anchor="torso": the trunk band's half-width (mm)
 
@@ -208,6 +214,7 @@ class TrackerParams(eqx.Module):
         lost_floor: float = 0.02,
         lost_warmup: int = 3,
         recover_scale: float = 2.0,
+        velocity_gain: float = 1.0,
         anchor_gain: float = 1.0,
         anchor_radius: float = 200.0,
     ) -> "TrackerParams":
@@ -246,6 +253,7 @@ class TrackerParams(eqx.Module):
             lost_floor=f(lost_floor),
             lost_warmup=jnp.int32(lost_warmup),
             recover_scale=f(recover_scale),
+            velocity_gain=f(velocity_gain),
             anchor_gain=f(anchor_gain),
             anchor_radius=f(anchor_radius),
         )
@@ -483,6 +491,24 @@ def _predict(config: TrackerConfig, params: TrackerParams, state: TrackState, ce
     return centre
 
 
+def velocity_hypothesis(state: TrackState, gain) -> Float[Array, " 31"]:
+    """The constant-velocity hypothesis (issue 9, fast motion): the last estimate moved on by ``gain`` × its
+    last frame-to-frame change, every DOF (the root's position and orientation and every limb)."""
+    return state.pose + gain * (state.pose - state.previous)
+
+
+def _velocity_particle(moved, dof_index, dof_valid, bounds: pso.Bounds, on) -> tuple[Float[Array, " D"], pso.Bounds]:
+    """A step's DOFs (``dof_index``, ``dof_valid``) of the velocity hypothesis ``moved`` (particle 4), and the
+    step's search bounds widened to contain it (where ``on``): a limb moving faster than the step's box is
+    reachable, not clipped to the box's edge."""
+    hyp = jnp.where(dof_valid, moved[dof_index], 0.0)
+    on = on & (bounds.upper > bounds.lower)  # a pinned DOF (no box) stays pinned
+    lower = jnp.where(on, jnp.minimum(bounds.lower, hyp), bounds.lower)
+    upper = jnp.where(on, jnp.maximum(bounds.upper, hyp), bounds.upper)
+    hyp = jnp.clip(hyp, lower, upper)
+    return hyp, pso.Bounds(lower, upper)
+
+
 def _anchor_hypotheses(state: TrackState, centroid, centroid_ok) -> tuple[Float[Array, "2 3"], Bool[Array, ""]]:
     """The root positions the visual evidence alone points to: the last root moved by the silhouette centroid's
     shift, and the centroid plus the running root − centroid offset; and whether they exist (both frames had a
@@ -523,6 +549,8 @@ def track_frame(
     centre = body.clip(_predict(config, params, state, centroid, centroid_ok))
     guard = config.predict != "none" or config.anchor != "none"  # particle 1 on the last estimate
     roots, roots_ok = _anchor_hypotheses(state, centroid, centroid_ok)
+    velocity_particle = config.particles >= 6  # particle 4 on the constant-velocity hypothesis
+    moved = body.clip(velocity_hypothesis(state, params.velocity_gain))
     root_particles = config.anchor != "none" and config.particles >= 6  # particles 2, 3 on `roots`
     on0, on1 = adaptive.online_thresholds(mem.quality, seen, params.stats)
     tau0, tau1 = jnp.where(params.online, on0, params.tau0), jnp.where(params.online, on1, params.tau1)
@@ -546,10 +574,15 @@ def track_frame(
                 # the search bounds: the joint limits, narrowed to `bound_factor` boxes around the centre
                 reach = jnp.where(box > 0, params.bound_factor * box, 0.0)  # (inf × a pinned 0 would be NaN)
                 bounds = pso.Bounds(jnp.maximum(lower, x_centre - reach), jnp.minimum(upper, x_centre + reach))
+                if velocity_particle:
+                    on = params.velocity_gain > 0
+                    hyp, bounds = _velocity_particle(moved, xs.dof_index, xs.dof_valid, bounds, on)
                 swarm = pso.init_swarm(key, x_centre, box, bounds, config.particles, include_centre=True)
                 if guard:
                     alt = jnp.clip(jnp.where(xs.dof_valid, last[xs.dof_index], 0.0), bounds.lower, bounds.upper)
                     swarm = swarm._replace(x=swarm.x.at[1].set(alt))
+                if velocity_particle:
+                    swarm = swarm._replace(x=swarm.x.at[4].set(jnp.where(on, hyp, swarm.x[4])))
                 if root_particles:
                     # the root position steps: particles 2 and 3 on the centroid's root hypotheses, the other
                     # DOFs of those particles where the swarm put them

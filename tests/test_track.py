@@ -305,3 +305,56 @@ def eqx_replace(module, **kw):
 
     names = list(kw)
     return eqx.tree_at(lambda m: [getattr(m, n) for n in names], module, [kw[n] for n in names])
+
+
+def test_velocity_hypothesis_widens_the_bounds_to_reach_it():
+    """The constant-velocity hypothesis is last + gain × (last − previous); a step's bounds grow to contain it
+    (a pinned DOF stays pinned), and off (gain 0) they are left as they were."""
+    from apsojax.pso import Bounds
+    from apsojax.track import _velocity_particle, init_state, velocity_hypothesis
+
+    pose = np.zeros(31, np.float32)
+    s = init_state(jnp.asarray(pose), jax.random.key(0), STEPS)
+    prev = pose.copy()
+    prev[0], prev[25] = -120.0, -0.4  # rx moved +120 mm, beta11 +0.4 rad in the last frame
+    s = eqx_replace(s, previous=jnp.asarray(prev))
+    for g in (0.0, 0.5, 1.0):
+        np.testing.assert_allclose(np.asarray(velocity_hypothesis(s, g))[[0, 25, 3]], [120.0 * g, 0.4 * g, 0.0])
+    moved = velocity_hypothesis(s, 1.0)
+    idx, valid = jnp.asarray([0, 25, 3]), jnp.ones(3, bool)
+    box = Bounds(jnp.asarray([-20.0, -0.1, 0.0]), jnp.asarray([20.0, 0.1, 0.0]))  # DOF 3 pinned
+    hyp, b = _velocity_particle(moved, idx, valid, box, jnp.bool_(True))
+    np.testing.assert_allclose(np.asarray(hyp), [120.0, 0.4, 0.0], atol=1e-6)
+    np.testing.assert_allclose(np.asarray(b.upper), [120.0, 0.4, 0.0], atol=1e-6)
+    np.testing.assert_allclose(np.asarray(b.lower), [-20.0, -0.1, 0.0], atol=1e-6)
+    hyp, b = _velocity_particle(moved, idx, valid, box, jnp.bool_(False))
+    np.testing.assert_allclose(np.asarray(b.upper), [20.0, 0.1, 0.0], atol=1e-6)
+
+
+def test_velocity_particle_follows_motion_faster_than_the_box(example_seq, example_gt_poses):
+    """The body moved 150 mm along x in the last frame and moves on as fast: with boxes of 20 mm (range_scale
+    0.2, bounds 40 mm) the search alone stays > 100 mm behind; the velocity particle (gain 1, the same program)
+    puts the estimate on the body."""
+    import equinox as eqx
+
+    from apsojax.track import TrackerParams as TP
+
+    dims = BodyDims.from_joints(np.asarray(example_seq.ground_truth[0]))
+    cfg = TrackerConfig(method="hpso", n_particles=6, fitness=TINY_FIT, anchor="torso")  # torso test's program
+    tr = Tracker(example_seq.cameras, dims, cfg)
+    obs = tr.observations(example_seq, 1)
+    truth = np.asarray(example_seq.ground_truth[1])
+    last = np.asarray(example_gt_poses[1], np.float32).copy()
+    last[0] -= 150.0
+    prev = last.copy()
+    prev[0] -= 150.0
+    s0 = tr.init(last, n_trials=2, seed=3)
+    s0 = eqx.tree_at(lambda s: (s.previous, s.frame), s0, (jnp.asarray(np.stack([prev, prev])), s0.frame + 3))
+    err = {}
+    with count_compiles() as counts:
+        for g in (0.0, 1.0):
+            tr.params = TP.create(range_scale=0.2, lost_k=float("inf"), velocity_gain=g)
+            _, rec = tr.step(s0, obs)
+            err[g] = np.linalg.norm(np.asarray(rec.joints)[:, 0] - truth[0], axis=-1)  # the pelvis, per trial
+    assert np.all(err[0.0] > 100.0) and np.all(err[1.0] < 40.0), err
+    assert frame_compiles(counts) <= 1

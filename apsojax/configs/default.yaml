@@ -68,6 +68,7 @@ hpso:                         # HPSO (§5) and the flat pso baseline
   lost_floor: 0.02            # ... with d at least lost_floor * the running mean fitness (healthy frames drift a few %)
   lost_warmup: 3              # ... tested only once this many frames have set the running statistics
   recover_scale: 2.0          # the recovery pass searches every step at A = 2 with boxes x recover_scale
+  velocity_gain: 1.0          # particle 4 of every step at last + velocity_gain * last velocity, bounds widened to it (0: off; ours)
   anchor_gain: 1.0            # tracker.anchor centroid|torso: the swarm centre's root moves by anchor_gain x the centroid's shift
   anchor_radius: 200.0        # tracker.anchor torso: half-width (mm) of the trunk band whose silhouette samples set the centroid
 
