@@ -55,6 +55,7 @@ __all__ = [
     "posed_extent",
     "match_stature",
     "hypotheses",
+    "variants",
     "global_search",
     "initialise",
     "read_openpose",
@@ -94,6 +95,16 @@ class InitConfig:
     - `length_rounds`: rounds of length calibration (`apsojax.calibrate.calibrate_lengths`, factors within
       `length_bounds`) at the winner, each followed by the radii and the `refine_scales` passes (0: none, one
       refinement as before).
+    - `variants`: besides the winner itself, start the polish and the refinement passes from `variants` of it
+      (the torso twisted, each upper arm twisted with the elbow bent, the legs' phases swapped) and keep the
+      best-scoring result (see the NOTE at `variants`).
+    - `polish_scales`: passes of the polish after the second stage, from the winner and its variants (empty:
+      none).
+    - `window`: after frame ``frame``'s search, track the next `window` frames with the found body (HPSO, the
+      tracking config) and fit the lengths (`apsojax.calibrate.calibrate_lengths`) and radii to all
+      ``window + 1`` frames at once, then refine frame ``frame`` again (0: the one frame only).
+    - `stature_frames`: the stature is the tallest visual hull of frames ``frame .. frame + stature_frames - 1``
+      (4-5 of them, evenly spaced; 1: the first frame's alone).
     - `seed`: the searches' random key.
     """
 
@@ -108,6 +119,10 @@ class InitConfig:
     refine_scales: tuple[float, ...] = (0.25,)
     length_rounds: int = 1
     length_bounds: tuple[float, float] = (0.85, 1.2)
+    variants: bool = True
+    polish_scales: tuple[float, ...] = (0.5, 0.25)
+    window: int = 0
+    stature_frames: int = 12
     seed: int = 0
 
     def __post_init__(self):
@@ -115,8 +130,11 @@ class InitConfig:
             raise ValueError(f"voxel_mm must be in [2, 200] mm, got {self.voxel_mm!r}")
         if self.headings < 1 or self.restarts < 1 or self.particles < 2 or self.coarse_factor < 1:
             raise ValueError("headings, restarts and coarse_factor must be >= 1, particles >= 2")
-        if not self.range_scales or not all(s > 0 and math.isfinite(s) for s in self.range_scales + self.refine_scales):
+        scales = self.range_scales + self.refine_scales + self.polish_scales
+        if not self.range_scales or not all(s > 0 and math.isfinite(s) for s in scales):
             raise ValueError(f"range_scales must be positive, got {self.range_scales!r} / {self.refine_scales!r}")
+        if self.window < 0 or self.stature_frames < 1:
+            raise ValueError(f"window must be >= 0, stature_frames >= 1, got {self.window!r}, {self.stature_frames!r}")
         if self.length_rounds < 0 or not (0 < self.length_bounds[0] <= 1.0 <= self.length_bounds[1]):
             raise ValueError(f"length_rounds must be >= 0 and length_bounds contain 1, got {self.length_bounds!r}")
 
@@ -152,12 +170,14 @@ class Initialisation(NamedTuple):
     evaluations: int  # fitness evaluations of the searches (all hypotheses, restarts and passes)
     calibration: object  # apsojax.calibrate.Calibration or None
     lengths: object = None  # apsojax.calibrate.LengthCalibration of the last round, or None
+    stature_mm: float = math.nan  # the stature the lengths started from (the tallest hull of the first frames)
 
     def info(self) -> dict:
         """A JSON-able summary (for a run's summary.json)."""
         return {
             "method": "visual hull + global HPSO search (apsojax.initialise)",
             "hull_height_mm": round(float(self.hull.height_mm), 1),
+            "stature_mm": None if math.isnan(self.stature_mm) else round(float(self.stature_mm), 1),
             "voxel_mm": float(self.hull.voxel_mm),
             "hull_voxels": int(len(self.hull.voxels)),
             "root_mm": [round(float(v), 1) for v in self.hull.root],
@@ -496,6 +516,63 @@ _GLOBAL_LIMITS_DEG = {
 }
 
 
+# NOTE: the variants. Split by cause on five renders (experiments/RESULTS.md §13), the self-initialised frame 0's
+# error was mostly the pose, not the lengths (the truth's IK with the estimated lengths: 10-28 mm), and where it
+# was the pose the truth's IK scored clearly better than the found pose on three of five (a search failure, not
+# an ambiguity of the fitness): a torso twisted 69° the wrong way with both arms following it (kick), an upper
+# arm twisted 67° with the forearm the wrong way (jog, punch), the legs' phases crossed (walk07). The greedy
+# hierarchy places a limb against the trunk as it is then and cannot leave such a basin with a narrow box; a
+# restart from the same pose falls back into it. So the narrow passes also start from the winner changed where
+# those failures sit, one part per variant, and the best-scoring result wins (the winner itself is one start).
+VARIANT_TWIST_DEG = 50.0
+"""How far `variants` turns the torso (γ²) and each upper arm (γ⁴, γ⁷) from the winner, degrees."""
+VARIANT_HEADING_DEG = 20.0
+"""How far `variants` turns the heading (γ¹) either side, degrees."""
+
+
+def variants(pose) -> tuple[list[str], np.ndarray]:
+    """The start poses of the polish: ``pose`` itself; the torso twisted ±`VARIANT_TWIST_DEG` (γ²); each upper
+    arm twisted ±`VARIANT_TWIST_DEG` (γ⁴ / γ⁷) with the elbow bent 100°; the legs swapped (the left leg's
+    angles on the right, abduction and twist mirrored); the hips' twists (γ¹⁰, γ¹²) zeroed, at the heading
+    found and ±`VARIANT_HEADING_DEG`. Clipped to `global_limits`. Returns names and (n, 31)."""
+    lim = global_limits()
+    p0 = np.asarray(pose, np.float32)
+    t = math.radians(VARIANT_TWIST_DEG)
+    names, out = ["as found"], [p0.copy()]
+
+    def add(name, changes):
+        p = p0.copy()
+        for k, v in changes.items():
+            p[DOF_INDEX[k]] = v
+        names.append(name)
+        out.append(p)
+
+    for sign in (1.0, -1.0):
+        add(f"torso twist {sign * VARIANT_TWIST_DEG:+.0f} deg", {"gamma2": p0[DOF_INDEX["gamma2"]] + sign * t})
+    for side, g, e in (("left", "gamma4", "beta5"), ("right", "gamma7", "beta8")):
+        for sign in (1.0, -1.0):
+            add(f"{side} upper arm twist {sign * VARIANT_TWIST_DEG:+.0f} deg, elbow bent",
+                {g: p0[DOF_INDEX[g]] + sign * t, e: math.radians(-100.0)})  # fmt: skip
+    legs = {}
+    for (ha, ka), (hb, kb) in (((10, 11), (12, 13)), ((12, 13), (10, 11))):
+        for dof, mirror in (("alpha", -1.0), ("beta", 1.0), ("gamma", -1.0)):
+            legs[f"{dof}{ha}"] = mirror * p0[DOF_INDEX[f"{dof}{hb}"]]
+        legs[f"beta{ka}"] = p0[DOF_INDEX[f"beta{kb}"]]
+    add("legs swapped", legs)
+    # a heading a little off is made up for with the legs twisted (walk07: 19° off, hip twists 50° and -20°
+    # against the truth's -7° and 15°, the knees bending sideways); hence the twists zeroed, at the heading
+    # found and VARIANT_HEADING_DEG either side
+    flat = {"gamma10": 0.0, "gamma12": 0.0}
+    add("leg twists zeroed", flat)
+    h = math.radians(VARIANT_HEADING_DEG)
+    for sign in (1.0, -1.0):
+        add(f"heading {sign * VARIANT_HEADING_DEG:+.0f} deg, leg twists zeroed",
+            flat | {"gamma1": p0[DOF_INDEX["gamma1"]] + sign * h})  # fmt: skip
+    P = np.stack(out)
+    P[:, 3:] = np.clip(P[:, 3:], lim[3:, 0], lim[3:, 1])
+    return names, P.astype(np.float32)
+
+
 def global_limits() -> np.ndarray:
     """The joint limits of the global search (`body.default_limits` narrowed as the NOTE above says)."""
     from .body import default_limits
@@ -621,7 +698,21 @@ def initialise(
     )
     hull = visual_hull(seq, frame, voxel_mm=config.voxel_mm, coarse_factor=config.coarse_factor, observe_config=oc)
     given = dims is not None
-    dims = dims_from_height(hull.height_mm) if dims is None else dims
+    stature = hull.height_mm
+    if not given and config.stature_frames > 1:
+        # NOTE: one frame's hull is the person's extent in that frame's pose, shorter than the stature by how far
+        # the pose is from upright: kick_left's frame 0 (a leg raised, the trunk leaning) measured 1440 mm for a
+        # 1600 mm skeleton, and every length from it came out 5-15% short. The tallest hull of a few frames
+        # spread over the first `stature_frames` is nearer the upright stature (the stature match below still
+        # scales the body to the first frame's hull at the found pose).
+        step = max(1, config.stature_frames // 4)
+        hull_of = dict(voxel_mm=config.voxel_mm, coarse_factor=config.coarse_factor, observe_config=oc)
+        for f in range(frame + step, min(frame + config.stature_frames, seq.n_frames), step):
+            try:
+                stature = max(stature, visual_hull(seq, f, **hull_of).height_mm)
+            except ValueError:  # an unreadable or empty frame further on: the first frame's hull is enough
+                continue
+    dims = dims_from_height(stature) if dims is None else dims
     measured = False  # lengths measured from triangulated keypoints
     if not given and track is not None and keypoint_lengths:
         kd, n_good = dims_from_keypoints(seq.cameras, track, dims)
@@ -630,7 +721,8 @@ def initialise(
         say(f"body lengths from the keypoints of {n_good} of {len(track)} frames" if kd is not None else
             f"body lengths from the stature: only {n_good} of {len(track)} frames triangulate every joint")  # fmt: skip
     say(
-        f"visual hull: {len(hull.voxels)} voxels of {config.voxel_mm:g} mm, height {hull.height_mm:.0f} mm, "
+        f"visual hull: {len(hull.voxels)} voxels of {config.voxel_mm:g} mm, height {hull.height_mm:.0f} mm "
+        f"(the tallest of the first {config.stature_frames} frames: {stature:.0f} mm), "
         f"root ({', '.join(f'{v:.0f}' for v in hull.root)}) mm"
     )
     names, starts = hypotheses(hull, dims, seq.up, config.headings, config.leg_phases)
@@ -672,16 +764,35 @@ def initialise(
     pose, h = p2[h, r], int(order[h])
     table = ", ".join(f"{x.name}: {x.first_fitness:.4f} / {x.fitness:.4f}" for x in hyps)
     say(f"hypotheses (fitness after the first pass / after the search; lower is better): {table}; best: {names[h]}")
+    from .fitness import make_model
+
+    def score(d, poses):
+        model = make_model(Body.create(d, up=seq.up), tracking.fitness)
+        poses = jnp.asarray(np.asarray(poses, np.float32).reshape(-1, N_DOF))
+        return np.asarray(swarm_fitness(model, seq.cameras, obs, poses, None, tracking.fitness))
+
+    def search_from(pose, dims, scales, restarts, seed, what):
+        """Passes ``scales`` from ``pose`` (and, with ``config.variants``, its `variants`); the best-scoring of
+        those results and ``pose`` itself."""
+        vnames, starts = variants(pose) if config.variants else (["as found"], np.asarray(pose)[None])
+        p, _, e = global_search(seq.cameras, obs, dims, starts, scales=scales, restarts=restarts, seed=seed, **common)
+        cands = np.concatenate([np.asarray(pose, np.float32)[None], p.reshape(-1, N_DOF)])
+        f = score(dims, cands)
+        i = int(np.argmin(f))
+        which = "the start itself" if i == 0 else vnames[(i - 1) // p.shape[1]]
+        if config.variants:
+            say(f"{what}: {len(starts)} starts x {p.shape[1]}, fitness {f[0]:.4f} -> {f[i]:.4f} (from {which})")
+        return cands[i], e
+
+    if config.polish_scales:
+        pose, e = search_from(pose, dims, config.polish_scales, 1, config.seed + 5, "polish")
+        evals += e
     dims, cal = calibrated(dims, pose) if not given else (dims, None)
 
     def refine(pose, dims, k):
         if not config.refine_scales:
             return pose, 0
-        p3, f3, e3 = global_search(
-            seq.cameras, obs, dims, pose[None], scales=config.refine_scales, restarts=config.restarts,
-            seed=config.seed + 2 + k, **common
-        )  # fmt: skip
-        return p3[0, int(np.argmin(f3[0]))], e3
+        return search_from(pose, dims, config.refine_scales, config.restarts, config.seed + 2 + k, "refinement")
 
     # NOTE: the lengths (from the stature and fixed proportions, `dims_from_height`) are fitted to the images
     # at the winner, the joint angles held and the lower foot kept on its spot, then the radii and the pose
@@ -707,11 +818,34 @@ def initialise(
             say(f"lengths calibrated ({scales}; shoulder drop {lcal.shoulder_drop:.0f} deg)")
         pose, e3 = refine(pose, dims, k)
         evals += e3
-    from .fitness import make_model
+    window = min(config.window, seq.n_frames - 1 - frame) if rounds else 0
+    if window > 0:
+        from .driver import Tracker
 
-    model = make_model(Body.create(dims, up=seq.up), tracking.fitness)
-    f_final = float(swarm_fitness(model, seq.cameras, obs, jnp.asarray(pose)[None], None, tracking.fitness)[0])
-    return Initialisation(np.asarray(pose, np.float32), dims, f_final, hull, hyps, names[h], evals, cal, lcal)
+        # NOTE: one frame barely separates the lengths from the pose (a longer thigh and a lower pelvis fill the
+        # same silhouettes); over a few frames of motion each length has to fit every pose. The window's poses
+        # come from tracking with the frame's body; the lengths are then fitted at them (angles held) and the
+        # radii at all of them, and the first frame is searched again with the new body.
+        tr = Tracker(seq.cameras, dims, dataclasses.replace(tracking, method="hpso"), observe_config=oc, up=seq.up)
+        run = tr.run(seq, pose, trials=1, seed=config.seed, start=frame, stop=frame + window + 1, progress=False)
+        evals += int(np.sum(run.evaluations))
+        poses = np.concatenate([np.asarray(pose, np.float32)[None], np.asarray(run.poses[0], np.float32)])
+        obsw = [obs] + [frame_observations(seq, f, oc, tracking.fitness.coverage_points) for f in run.frames]
+        obsw = jax.tree.map(lambda *a: jnp.stack(a), *obsw)
+        lcal = calibrate_lengths(
+            dims, seq.cameras, obsw, jnp.asarray(poses), up=seq.up, bounds=config.length_bounds, config=fcal,
+            seed=config.seed + 20,
+        )  # fmt: skip
+        dims, pose = lcal.dims, lcal.poses[0]
+        cal = calibrate_radii(dims, seq.cameras, obsw, jnp.asarray(lcal.poses), up=seq.up, config=fcal)
+        dims = cal.dims
+        scales = ", ".join(f"{g} {v:.2f}" for g, v in lcal.scales.items())
+        say(f"lengths fitted over frames {frame}-{frame + window} ({scales}; drop {lcal.shoulder_drop:.0f} deg)")
+        pose, e3 = refine(pose, dims, 9)
+        evals += e3
+    f_final = float(score(dims, pose)[0])
+    stature = math.nan if given else stature
+    return Initialisation(np.asarray(pose, np.float32), dims, f_final, hull, hyps, names[h], evals, cal, lcal, stature)
 
 
 # ---------------------------------------------------------------------------------------------- keypoints

@@ -3,6 +3,7 @@
     python experiments/selfinit_eval.py gt   SEQ [SEQ ...]   # HPSO from frame 0's ground truth (the reference)
     python experiments/selfinit_eval.py self SEQ [SEQ ...]   # aj.initialise(seq) (ground truth hidden), then HPSO
     INIT_SEED=1 python experiments/selfinit_eval.py self ...  # the self-initialisation's seed (default 0)
+    INIT_CONFIG='{"window": 0}' python experiments/selfinit_eval.py self ...  # other InitConfig fields (JSON)
 
 For each sequence one `RESULT {json}` line: the self-initialised frame 0's mean and per-joint errors (mm), the
 chosen hypothesis, the length factors, and HPSO's mean error over frames 1..20 (1 trial, seed 0) with the found
@@ -41,12 +42,15 @@ for path in paths:
         e = r.errors(gt[r.frames])
         out = dict(seq=name, mode="gt")
     else:
-        init_cfg = aj.InitConfig(seed=int(os.environ.get("INIT_SEED", "0")))
+        extra = json.loads(os.environ.get("INIT_CONFIG", "{}"))
+        extra = {k: tuple(v) if isinstance(v, list) else v for k, v in extra.items()}
+        init_cfg = aj.InitConfig(seed=int(os.environ.get("INIT_SEED", "0")), **extra)
         res = aj.initialise(seq, 0, config=init_cfg, progress=print)
         J = np.asarray(joint_positions(Body.create(res.dims, up=seq.up), res.pose))
         e0 = np.linalg.norm(J - gt[0], axis=1)
         out = dict(seq=name, mode="self", init_mean=float(e0.mean()), init_joints=np.round(e0).astype(int).tolist())
-        out.update(chosen=res.chosen, evaluations=res.evaluations, init_s=round(time.time() - t), info=res.info())
+        out.update(config=extra, chosen=res.chosen, evaluations=res.evaluations, init_s=round(time.time() - t))
+        out["info"] = res.info()
         tr = aj.Tracker.for_sequence(seq, cfg, dims=res.dims, calibrate=False)
         r = tr.run(seq, res.pose, trials=1, seed=0, stop=N_FRAMES + 1, progress=False)
         e = r.errors(gt[r.frames])

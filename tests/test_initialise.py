@@ -225,3 +225,58 @@ def test_match_stature_makes_the_posed_body_as_tall(scene):
     assert ankle(dims, pose) == pytest.approx(ankle(scene.dims, scene.pose), abs=0.5)
     assert dims.lengths["thigh"] == pytest.approx(1.06 * scene.dims.lengths["thigh"])
     assert init.match_stature(scene.dims, scene.pose, 3.0 * h0, up)[2] == pytest.approx(1.15)  # clipped
+
+
+def test_variants_change_one_part_each_within_the_limits():
+    pose = _pose((0.0, 0.0, 950.0), 10.0)
+    pose[DOF_INDEX["beta10"]], pose[DOF_INDEX["beta11"]] = np.deg2rad([-30.0, 40.0])
+    pose[DOF_INDEX["gamma2"]] = np.deg2rad(40.0)
+    pose[DOF_INDEX["gamma10"]], pose[DOF_INDEX["gamma12"]] = np.deg2rad([10.0, -30.0])
+    names, P = init.variants(pose)
+    assert len(names) == len(P) and len(set(names)) == len(names)
+    np.testing.assert_array_equal(P[0], pose)  # the start itself comes first
+    lim = init.global_limits()
+    assert np.all(P[:, 3:] >= lim[3:, 0] - 1e-6) and np.all(P[:, 3:] <= lim[3:, 1] + 1e-6)
+    for name, p in zip(names[1:], P[1:]):
+        changed = {k for k, i in DOF_INDEX.items() if abs(p[i] - pose[i]) > 1e-6}
+        assert changed and not changed & {"rx", "ry", "rz"}, name
+        part = next(k for k in ("torso", "left", "right", "heading", "zeroed", "legs") if k in name)
+        allowed = {"torso": {"gamma2"}, "left": {"gamma4", "beta5"}, "right": {"gamma7", "beta8"},
+                   "heading": {"gamma1", "gamma10", "gamma12"}, "zeroed": {"gamma10", "gamma12"}}.get(part)  # fmt: skip
+        assert allowed is None or changed <= allowed, (name, changed)
+    legs = P[names.index("legs swapped")]
+    for a, b, mirror in (("beta12", "beta10", 1), ("beta13", "beta11", 1), ("alpha12", "alpha10", -1)):
+        assert legs[DOF_INDEX[a]] == pytest.approx(mirror * pose[DOF_INDEX[b]])
+    twisted = P[[i for i, n in enumerate(names) if n.startswith("torso")]][:, DOF_INDEX["gamma2"]]
+    assert np.all(np.abs(twisted - pose[DOF_INDEX["gamma2"]]) > np.deg2rad(15.0))  # clipped at 60° on one side
+
+
+def test_calibrate_lengths_over_a_window_of_frames(scene):
+    """Three frames of a leg and arm swing, rendered with 10% longer legs and a 12% shorter torso: fitted at
+    all three poses at once from the unscaled body, the length factors come out near the truth."""
+    import jax
+    import jax.numpy as jnp
+
+    from apsojax.calibrate import calibrate_lengths, with_lengths
+    from apsojax.observe import device_observations, observe_images
+
+    true = with_lengths(scene.dims, {"legs": 1.1, "torso": 0.88})
+    body_t = Body.create(true)
+    low = lambda body, p: np.asarray(joint_positions(body, p))[[11, 14], 2].min()  # noqa: E731
+    poses, starts, obs = [], [], []
+    for k, swing in enumerate((-25.0, 0.0, 25.0)):
+        p = scene.pose.copy()
+        p[DOF_INDEX["beta10"]], p[DOF_INDEX["beta12"]] = np.deg2rad([swing, -swing])
+        p[DOF_INDEX["beta4"]] = np.deg2rad(-swing)
+        p[DOF_INDEX["gamma1"]] += np.deg2rad(20.0 * k)
+        masks = render_silhouettes(body_t, scene.cams, p, supersample=2)
+        obs.append(device_observations(observe_images(masks, masks=masks), scene.cams))
+        s = p.copy()
+        s[2] += low(body_t, p) - low(scene.body, p)
+        poses.append(p)
+        starts.append(s)
+    obsw = jax.tree.map(lambda *a: jnp.stack(a), *obs)
+    cal = calibrate_lengths(scene.dims, scene.cams, obsw, jnp.asarray(np.stack(starts)), particles=12, iterations=15)
+    assert abs(cal.scales["legs"] - 1.1) < 0.05, cal.scales
+    assert abs(cal.scales["torso"] - 0.88) < 0.08, cal.scales
+    assert cal.poses.shape == (3, 31) and cal.fitness_after < cal.fitness_before
