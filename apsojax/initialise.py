@@ -100,6 +100,7 @@ class InitConfig:
       best-scoring result (see the NOTE at `variants`).
     - `polish_scales`: passes of the polish after the second stage, from the winner and its variants (empty:
       none).
+    - `polish_rounds`: with `variants`, the most rounds of the refinement (another while a variant wins).
     - `window`: after frame ``frame``'s search, track the next `window` frames with the found body (HPSO, the
       tracking config) and fit the lengths (`apsojax.calibrate.calibrate_lengths`) and radii to all
       ``window + 1`` frames at once, then refine frame ``frame`` again (0: the one frame only).
@@ -121,6 +122,7 @@ class InitConfig:
     length_bounds: tuple[float, float] = (0.85, 1.2)
     variants: bool = True
     polish_scales: tuple[float, ...] = (0.5, 0.25)
+    polish_rounds: int = 2
     window: int = 0
     stature_frames: int = 12
     seed: int = 0
@@ -534,7 +536,8 @@ def variants(pose) -> tuple[list[str], np.ndarray]:
     """The start poses of the polish: ``pose`` itself; the torso twisted ±`VARIANT_TWIST_DEG` (γ²); each upper
     arm twisted ±`VARIANT_TWIST_DEG` (γ⁴ / γ⁷) with the elbow bent 100°; the legs swapped (the left leg's
     angles on the right, abduction and twist mirrored); the hips' twists (γ¹⁰, γ¹²) zeroed, at the heading
-    found and ±`VARIANT_HEADING_DEG`. Clipped to `global_limits`. Returns names and (n, 31)."""
+    found and ±`VARIANT_HEADING_DEG`; the clavicles at rest (α³ β³ α⁶ β⁶ zero). Clipped to `global_limits`.
+    Returns names and (n, 31)."""
     lim = global_limits()
     p0 = np.asarray(pose, np.float32)
     t = math.radians(VARIANT_TWIST_DEG)
@@ -562,6 +565,9 @@ def variants(pose) -> tuple[list[str], np.ndarray]:
     # a heading a little off is made up for with the legs twisted (walk07: 19° off, hip twists 50° and -20°
     # against the truth's -7° and 15°, the knees bending sideways); hence the twists zeroed, at the heading
     # found and VARIANT_HEADING_DEG either side
+    # and the clavicles at rest: the search raises one 20-30° where the truth's are within 10° (kick: the left
+    # shoulder 130 mm off at α³ 24°)
+    add("clavicles at rest", {"alpha3": 0.0, "beta3": 0.0, "alpha6": 0.0, "beta6": 0.0})
     flat = {"gamma10": 0.0, "gamma12": 0.0}
     add("leg twists zeroed", flat)
     h = math.radians(VARIANT_HEADING_DEG)
@@ -782,17 +788,27 @@ def initialise(
         which = "the start itself" if i == 0 else vnames[(i - 1) // p.shape[1]]
         if config.variants:
             say(f"{what}: {len(starts)} starts x {p.shape[1]}, fitness {f[0]:.4f} -> {f[i]:.4f} (from {which})")
-        return cands[i], e
+        return cands[i], e, i > p.shape[1]  # whether a variant (not the start itself or its own search) won
 
     if config.polish_scales:
-        pose, e = search_from(pose, dims, config.polish_scales, 1, config.seed + 5, "polish")
+        pose, e, _ = search_from(pose, dims, config.polish_scales, 1, config.seed + 5, "polish")
         evals += e
     dims, cal = calibrated(dims, pose) if not given else (dims, None)
 
     def refine(pose, dims, k):
+        # NOTE: with variants, each start is searched once (not `restarts` times: the variants are the restarts),
+        # and a round won by a variant is followed by one more round from it (at most `polish_rounds`)
         if not config.refine_scales:
             return pose, 0
-        return search_from(pose, dims, config.refine_scales, config.restarts, config.seed + 2 + k, "refinement")
+        if not config.variants:
+            return search_from(pose, dims, config.refine_scales, config.restarts, config.seed + 2 + k, "refinement")[:2]
+        total = 0
+        for j in range(config.polish_rounds):
+            pose, e, moved = search_from(pose, dims, config.refine_scales, 1, config.seed + 2 + k + 7 * j, "refinement")
+            total += e
+            if not moved:
+                break
+        return pose, total
 
     # NOTE: the lengths (from the stature and fixed proportions, `dims_from_height`) are fitted to the images
     # at the winner, the joint angles held and the lower foot kept on its spot, then the radii and the pose

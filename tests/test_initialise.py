@@ -232,6 +232,7 @@ def test_variants_change_one_part_each_within_the_limits():
     pose[DOF_INDEX["beta10"]], pose[DOF_INDEX["beta11"]] = np.deg2rad([-30.0, 40.0])
     pose[DOF_INDEX["gamma2"]] = np.deg2rad(40.0)
     pose[DOF_INDEX["gamma10"]], pose[DOF_INDEX["gamma12"]] = np.deg2rad([10.0, -30.0])
+    pose[DOF_INDEX["alpha3"]] = np.deg2rad(20.0)
     names, P = init.variants(pose)
     assert len(names) == len(P) and len(set(names)) == len(names)
     np.testing.assert_array_equal(P[0], pose)  # the start itself comes first
@@ -240,9 +241,10 @@ def test_variants_change_one_part_each_within_the_limits():
     for name, p in zip(names[1:], P[1:]):
         changed = {k for k, i in DOF_INDEX.items() if abs(p[i] - pose[i]) > 1e-6}
         assert changed and not changed & {"rx", "ry", "rz"}, name
-        part = next(k for k in ("torso", "left", "right", "heading", "zeroed", "legs") if k in name)
+        part = next(k for k in ("torso", "left", "right", "heading", "zeroed", "clavicles", "legs") if k in name)
         allowed = {"torso": {"gamma2"}, "left": {"gamma4", "beta5"}, "right": {"gamma7", "beta8"},
-                   "heading": {"gamma1", "gamma10", "gamma12"}, "zeroed": {"gamma10", "gamma12"}}.get(part)  # fmt: skip
+                   "heading": {"gamma1", "gamma10", "gamma12"}, "zeroed": {"gamma10", "gamma12"},
+                   "clavicles": {"alpha3", "beta3", "alpha6", "beta6"}}.get(part)  # fmt: skip
         assert allowed is None or changed <= allowed, (name, changed)
     legs = P[names.index("legs swapped")]
     for a, b, mirror in (("beta12", "beta10", 1), ("beta13", "beta11", 1), ("alpha12", "alpha10", -1)):
