@@ -6,7 +6,8 @@ without ``--init-pose`` this module finds one:
 1. **Visual hull** (Laurentini 1994) of the frame's silhouettes: voxels whose centre projects inside the
    silhouette in every camera (`visual_hull`), carved coarse to fine inside the cameras' common view around the
    rig centre, and the largest 26-connected component kept. Its extent along the sequence's ``up`` gives the
-   floor and the stature, its cross-section at hip level the root, and the principal axis of its
+   floor and the stature (the tallest of a few of the first frames' hulls), its cross-section at hip level the
+   root, and the principal axis of its
    cross-section at chest level the shoulder line (so the facing direction up to sign).
 2. **Body lengths from the stature** (`dims_from_height`): long-bone lengths as fractions of height of the bundled
    CMU mocap skeletons (`PROPORTIONS["cmu"]`, the ground truth's convention; Winter, *Biomechanics and Motor
@@ -18,9 +19,13 @@ without ``--init-pose`` this module finds one:
    inertia 2, §5) over `GLOBAL_STEPS` (each limb one step) with more particles and wide boxes, run as passes of
    shrinking range, every hypothesis and restart a trial of one batched call; the pose of best whole-body
    fitness wins.
-4. **Radius calibration** (`apsojax.calibrate.calibrate_radii`) after the first pass and at the winner; then the
+4. **Polish from variants** (`variants`): narrower passes from the winner and from copies of it changed where
+   the greedy search gets stuck (torso and upper-arm twists, the legs swapped, the hips' twists zeroed at three
+   headings, the clavicles at rest), the best-scoring result kept.
+5. **Radius calibration** (`apsojax.calibrate.calibrate_radii`) after the first pass and at the winner; then the
    body scaled to the hull's height in the found pose (`match_stature`), its **lengths fitted** to the
-   silhouettes there (`apsojax.calibrate.calibrate_lengths`), the radii again, and one more narrow pass.
+   silhouettes there (`apsojax.calibrate.calibrate_lengths`), the radii again, and a narrow refinement from the
+   winner and its variants.
 
 Optionally `keypoint_seed` triangulates 2D keypoints the user already has (OpenPose JSON per camera) into a
 root, heading and arm/leg directions for an extra hypothesis; never required, no model is run.
@@ -101,9 +106,6 @@ class InitConfig:
     - `polish_scales`: passes of the polish after the second stage, from the winner and its variants (empty:
       none).
     - `polish_rounds`: with `variants`, the most rounds of the refinement (another while a variant wins).
-    - `window`: after frame ``frame``'s search, track the next `window` frames with the found body (HPSO, the
-      tracking config) and fit the lengths (`apsojax.calibrate.calibrate_lengths`) and radii to all
-      ``window + 1`` frames at once, then refine frame ``frame`` again (0: the one frame only).
     - `stature_frames`: the stature is the tallest visual hull of frames ``frame .. frame + stature_frames - 1``
       (4-5 of them, evenly spaced; 1: the first frame's alone).
     - `seed`: the searches' random key.
@@ -123,7 +125,6 @@ class InitConfig:
     variants: bool = True
     polish_scales: tuple[float, ...] = (0.5, 0.25)
     polish_rounds: int = 2
-    window: int = 0
     stature_frames: int = 12
     seed: int = 0
 
@@ -135,8 +136,8 @@ class InitConfig:
         scales = self.range_scales + self.refine_scales + self.polish_scales
         if not self.range_scales or not all(s > 0 and math.isfinite(s) for s in scales):
             raise ValueError(f"range_scales must be positive, got {self.range_scales!r} / {self.refine_scales!r}")
-        if self.window < 0 or self.stature_frames < 1:
-            raise ValueError(f"window must be >= 0, stature_frames >= 1, got {self.window!r}, {self.stature_frames!r}")
+        if self.stature_frames < 1:
+            raise ValueError(f"stature_frames must be >= 1, got {self.stature_frames!r}")
         if self.length_rounds < 0 or not (0 < self.length_bounds[0] <= 1.0 <= self.length_bounds[1]):
             raise ValueError(f"length_rounds must be >= 0 and length_bounds contain 1, got {self.length_bounds!r}")
 
@@ -710,7 +711,8 @@ def initialise(
         # the pose is from upright: kick_left's frame 0 (a leg raised, the trunk leaning) measured 1440 mm for a
         # 1600 mm skeleton, and every length from it came out 5-15% short. The tallest hull of a few frames
         # spread over the first `stature_frames` is nearer the upright stature (the stature match below still
-        # scales the body to the first frame's hull at the found pose).
+        # scales the body to the first frame's hull at the found pose); at most 10% above the first frame's, so
+        # that one frame whose silhouettes took in something else cannot make a giant.
         step = max(1, config.stature_frames // 4)
         hull_of = dict(voxel_mm=config.voxel_mm, coarse_factor=config.coarse_factor, observe_config=oc)
         for f in range(frame + step, min(frame + config.stature_frames, seq.n_frames), step):
@@ -718,6 +720,7 @@ def initialise(
                 stature = max(stature, visual_hull(seq, f, **hull_of).height_mm)
             except ValueError:  # an unreadable or empty frame further on: the first frame's hull is enough
                 continue
+        stature = min(stature, 1.1 * hull.height_mm)
     dims = dims_from_height(stature) if dims is None else dims
     measured = False  # lengths measured from triangulated keypoints
     if not given and track is not None and keypoint_lengths:
@@ -833,31 +836,6 @@ def initialise(
             scales = ", ".join(f"{g} {v:.2f}" for g, v in lcal.scales.items())
             say(f"lengths calibrated ({scales}; shoulder drop {lcal.shoulder_drop:.0f} deg)")
         pose, e3 = refine(pose, dims, k)
-        evals += e3
-    window = min(config.window, seq.n_frames - 1 - frame) if rounds else 0
-    if window > 0:
-        from .driver import Tracker
-
-        # NOTE: one frame barely separates the lengths from the pose (a longer thigh and a lower pelvis fill the
-        # same silhouettes); over a few frames of motion each length has to fit every pose. The window's poses
-        # come from tracking with the frame's body; the lengths are then fitted at them (angles held) and the
-        # radii at all of them, and the first frame is searched again with the new body.
-        tr = Tracker(seq.cameras, dims, dataclasses.replace(tracking, method="hpso"), observe_config=oc, up=seq.up)
-        run = tr.run(seq, pose, trials=1, seed=config.seed, start=frame, stop=frame + window + 1, progress=False)
-        evals += int(np.sum(run.evaluations))
-        poses = np.concatenate([np.asarray(pose, np.float32)[None], np.asarray(run.poses[0], np.float32)])
-        obsw = [obs] + [frame_observations(seq, f, oc, tracking.fitness.coverage_points) for f in run.frames]
-        obsw = jax.tree.map(lambda *a: jnp.stack(a), *obsw)
-        lcal = calibrate_lengths(
-            dims, seq.cameras, obsw, jnp.asarray(poses), up=seq.up, bounds=config.length_bounds, config=fcal,
-            seed=config.seed + 20,
-        )  # fmt: skip
-        dims, pose = lcal.dims, lcal.poses[0]
-        cal = calibrate_radii(dims, seq.cameras, obsw, jnp.asarray(lcal.poses), up=seq.up, config=fcal)
-        dims = cal.dims
-        scales = ", ".join(f"{g} {v:.2f}" for g, v in lcal.scales.items())
-        say(f"lengths fitted over frames {frame}-{frame + window} ({scales}; drop {lcal.shoulder_drop:.0f} deg)")
-        pose, e3 = refine(pose, dims, 9)
         evals += e3
     f_final = float(score(dims, pose)[0])
     stature = math.nan if given else stature

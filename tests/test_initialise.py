@@ -17,10 +17,12 @@ from apsojax.render import render_silhouettes, ring_cameras
 
 init = __import__("sys").modules["apsojax.initialise"]
 
-# (no length calibration: it is tested on its own below, and the CLI test checks the body is as tall as the hull)
+# (no length calibration: it is tested on its own below, and the CLI test checks the body is as tall as the hull;
+# no polish from variants: `variants` is tested on its own, and 12 more trials would compile another program)
 SMALL = init.InitConfig(
-    particles=12, range_scales=(1.0, 0.5), restarts=1, headings=2, leg_phases=False, keep=1, length_rounds=0
-)
+    particles=12, range_scales=(1.0, 0.5), restarts=1, headings=2, leg_phases=False, keep=1, length_rounds=0,
+    variants=False, polish_scales=(),
+)  # fmt: skip
 
 
 def _pose(root, heading_deg):
