@@ -257,7 +257,8 @@ def test_variants_change_one_part_each_within_the_limits():
 
 def test_calibrate_lengths_over_a_window_of_frames(scene):
     """Three frames of a leg and arm swing, rendered with 10% longer legs and a 12% shorter torso: fitted at
-    all three poses at once from the unscaled body, the length factors come out near the truth."""
+    all three poses at once from the unscaled body, the legs' factor and the trunk's length come out near the
+    truth."""
     import jax
     import jax.numpy as jnp
 
@@ -282,5 +283,8 @@ def test_calibrate_lengths_over_a_window_of_frames(scene):
     obsw = jax.tree.map(lambda *a: jnp.stack(a), *obs)
     cal = calibrate_lengths(scene.dims, scene.cams, obsw, jnp.asarray(np.stack(starts)), particles=12, iterations=15)
     assert abs(cal.scales["legs"] - 1.1) < 0.05, cal.scales
-    assert abs(cal.scales["torso"] - 0.88) < 0.08, cal.scales
+    # the silhouettes fix the trunk's total (torso + neck and head), less how it splits between the two
+    trunk = lambda d: d.lengths["torso"] + d.lengths["neck_head"]  # noqa: E731
+    assert abs(trunk(cal.dims) / trunk(true) - 1.0) < 0.04, cal.scales
+    assert abs(trunk(cal.dims) - trunk(true)) < abs(trunk(scene.dims) - trunk(true)), cal.scales
     assert cal.poses.shape == (3, 31) and cal.fitness_after < cal.fitness_before
