@@ -101,8 +101,8 @@ class InitConfig:
       `length_bounds`) at the winner, each followed by the radii and the `refine_scales` passes (0: none, one
       refinement as before).
     - `variants`: besides the winner itself, start the polish and the refinement passes from `variants` of it
-      (the torso twisted, each upper arm twisted with the elbow bent, the legs' phases swapped) and keep the
-      best-scoring result (see the NOTE at `variants`).
+      (the torso or an upper arm twisted, the legs swapped, the hips' twists zeroed at three headings, the
+      clavicles at rest) and keep the best-scoring result (see the NOTE at `variants`).
     - `polish_scales`: passes of the polish after the second stage, from the winner and its variants (empty:
       none).
     - `polish_rounds`: with `variants`, the most rounds of the refinement (another while a variant wins).
@@ -523,10 +523,11 @@ _GLOBAL_LIMITS_DEG = {
 # error was mostly the pose, not the lengths (the truth's IK with the estimated lengths: 10-28 mm), and where it
 # was the pose the truth's IK scored clearly better than the found pose on three of five (a search failure, not
 # an ambiguity of the fitness): a torso twisted 69° the wrong way with both arms following it (kick), an upper
-# arm twisted 67° with the forearm the wrong way (jog, punch), the legs' phases crossed (walk07). The greedy
-# hierarchy places a limb against the trunk as it is then and cannot leave such a basin with a narrow box; a
-# restart from the same pose falls back into it. So the narrow passes also start from the winner changed where
-# those failures sit, one part per variant, and the best-scoring result wins (the winner itself is one start).
+# arm twisted 67° with the forearm the wrong way (jog), the hips twisted 50° to make up for a heading 19° off
+# (walk07), a clavicle raised (punch). The greedy hierarchy places a limb against the trunk as it is then and
+# cannot leave such a basin with a narrow box; a restart from the same pose falls back into it. So the narrow
+# passes also start from the winner changed where those failures sit, one part per variant, and the
+# best-scoring result wins (the winner itself is one start).
 VARIANT_TWIST_DEG = 50.0
 """How far `variants` turns the torso (γ²) and each upper arm (γ⁴, γ⁷) from the winner, degrees."""
 VARIANT_HEADING_DEG = 20.0
