@@ -6,7 +6,8 @@ without ``--init-pose`` this module finds one:
 1. **Visual hull** (Laurentini 1994) of the frame's silhouettes: voxels whose centre projects inside the
    silhouette in every camera (`visual_hull`), carved coarse to fine inside the cameras' common view around the
    rig centre, and the largest 26-connected component kept. Its extent along the sequence's ``up`` gives the
-   floor and the stature, its cross-section at hip level the root, and the principal axis of its
+   floor and the stature (the tallest of a few of the first frames' hulls), its cross-section at hip level the
+   root, and the principal axis of its
    cross-section at chest level the shoulder line (so the facing direction up to sign).
 2. **Body lengths from the stature** (`dims_from_height`): long-bone lengths as fractions of height of the bundled
    CMU mocap skeletons (`PROPORTIONS["cmu"]`, the ground truth's convention; Winter, *Biomechanics and Motor
@@ -18,9 +19,13 @@ without ``--init-pose`` this module finds one:
    inertia 2, §5) over `GLOBAL_STEPS` (each limb one step) with more particles and wide boxes, run as passes of
    shrinking range, every hypothesis and restart a trial of one batched call; the pose of best whole-body
    fitness wins.
-4. **Radius calibration** (`apsojax.calibrate.calibrate_radii`) after the first pass and at the winner; then the
+4. **Polish from variants** (`variants`): narrower passes from the winner and from copies of it changed where
+   the greedy search gets stuck (torso and upper-arm twists, the legs swapped, the hips' twists zeroed at three
+   headings, the clavicles at rest), the best-scoring result kept.
+5. **Radius calibration** (`apsojax.calibrate.calibrate_radii`) after the first pass and at the winner; then the
    body scaled to the hull's height in the found pose (`match_stature`), its **lengths fitted** to the
-   silhouettes there (`apsojax.calibrate.calibrate_lengths`), the radii again, and one more narrow pass.
+   silhouettes there (`apsojax.calibrate.calibrate_lengths`), the radii again, and a narrow refinement from the
+   winner and its variants.
 
 Optionally `keypoint_seed` triangulates 2D keypoints the user already has (OpenPose JSON per camera) into a
 root, heading and arm/leg directions for an extra hypothesis; never required, no model is run.
@@ -55,6 +60,7 @@ __all__ = [
     "posed_extent",
     "match_stature",
     "hypotheses",
+    "variants",
     "global_search",
     "initialise",
     "read_openpose",
@@ -94,6 +100,14 @@ class InitConfig:
     - `length_rounds`: rounds of length calibration (`apsojax.calibrate.calibrate_lengths`, factors within
       `length_bounds`) at the winner, each followed by the radii and the `refine_scales` passes (0: none, one
       refinement as before).
+    - `variants`: besides the winner itself, start the polish and the refinement passes from `variants` of it
+      (the torso or an upper arm twisted, the legs swapped, the hips' twists zeroed at three headings, the
+      clavicles at rest) and keep the best-scoring result (see the NOTE at `variants`).
+    - `polish_scales`: passes of the polish after the second stage, from the winner and its variants (empty:
+      none).
+    - `polish_rounds`: with `variants`, the most rounds of the refinement (another while a variant wins).
+    - `stature_frames`: the stature is the tallest visual hull of frames ``frame .. frame + stature_frames - 1``
+      (4-5 of them, evenly spaced; 1: the first frame's alone).
     - `seed`: the searches' random key.
     """
 
@@ -108,6 +122,10 @@ class InitConfig:
     refine_scales: tuple[float, ...] = (0.25,)
     length_rounds: int = 1
     length_bounds: tuple[float, float] = (0.85, 1.2)
+    variants: bool = True
+    polish_scales: tuple[float, ...] = (0.5, 0.25)
+    polish_rounds: int = 2
+    stature_frames: int = 12
     seed: int = 0
 
     def __post_init__(self):
@@ -115,8 +133,11 @@ class InitConfig:
             raise ValueError(f"voxel_mm must be in [2, 200] mm, got {self.voxel_mm!r}")
         if self.headings < 1 or self.restarts < 1 or self.particles < 2 or self.coarse_factor < 1:
             raise ValueError("headings, restarts and coarse_factor must be >= 1, particles >= 2")
-        if not self.range_scales or not all(s > 0 and math.isfinite(s) for s in self.range_scales + self.refine_scales):
+        scales = self.range_scales + self.refine_scales + self.polish_scales
+        if not self.range_scales or not all(s > 0 and math.isfinite(s) for s in scales):
             raise ValueError(f"range_scales must be positive, got {self.range_scales!r} / {self.refine_scales!r}")
+        if self.stature_frames < 1:
+            raise ValueError(f"stature_frames must be >= 1, got {self.stature_frames!r}")
         if self.length_rounds < 0 or not (0 < self.length_bounds[0] <= 1.0 <= self.length_bounds[1]):
             raise ValueError(f"length_rounds must be >= 0 and length_bounds contain 1, got {self.length_bounds!r}")
 
@@ -152,12 +173,14 @@ class Initialisation(NamedTuple):
     evaluations: int  # fitness evaluations of the searches (all hypotheses, restarts and passes)
     calibration: object  # apsojax.calibrate.Calibration or None
     lengths: object = None  # apsojax.calibrate.LengthCalibration of the last round, or None
+    stature_mm: float = math.nan  # the stature the lengths started from (the tallest hull of the first frames)
 
     def info(self) -> dict:
         """A JSON-able summary (for a run's summary.json)."""
         return {
             "method": "visual hull + global HPSO search (apsojax.initialise)",
             "hull_height_mm": round(float(self.hull.height_mm), 1),
+            "stature_mm": None if math.isnan(self.stature_mm) else round(float(self.stature_mm), 1),
             "voxel_mm": float(self.hull.voxel_mm),
             "hull_voxels": int(len(self.hull.voxels)),
             "root_mm": [round(float(v), 1) for v in self.hull.root],
@@ -496,6 +519,68 @@ _GLOBAL_LIMITS_DEG = {
 }
 
 
+# NOTE: the variants. Split by cause on five renders (experiments/RESULTS.md §13), the self-initialised frame 0's
+# error was mostly the pose, not the lengths (the truth's IK with the estimated lengths: 10-28 mm), and where it
+# was the pose the truth's IK scored clearly better than the found pose on three of five (a search failure, not
+# an ambiguity of the fitness): a torso twisted 69° the wrong way with both arms following it (kick), an upper
+# arm twisted 67° with the forearm the wrong way (jog), the hips twisted 50° to make up for a heading 19° off
+# (walk07), a clavicle raised (punch). The greedy hierarchy places a limb against the trunk as it is then and
+# cannot leave such a basin with a narrow box; a restart from the same pose falls back into it. So the narrow
+# passes also start from the winner changed where those failures sit, one part per variant, and the
+# best-scoring result wins (the winner itself is one start).
+VARIANT_TWIST_DEG = 50.0
+"""How far `variants` turns the torso (γ²) and each upper arm (γ⁴, γ⁷) from the winner, degrees."""
+VARIANT_HEADING_DEG = 20.0
+"""How far `variants` turns the heading (γ¹) either side, degrees."""
+
+
+def variants(pose) -> tuple[list[str], np.ndarray]:
+    """The start poses of the polish: ``pose`` itself; the torso twisted ±`VARIANT_TWIST_DEG` (γ²); each upper
+    arm twisted ±`VARIANT_TWIST_DEG` (γ⁴ / γ⁷) with the elbow bent 100°; the legs swapped (the left leg's
+    angles on the right, abduction and twist mirrored); the hips' twists (γ¹⁰, γ¹²) zeroed, at the heading
+    found and ±`VARIANT_HEADING_DEG`; the clavicles at rest (α³ β³ α⁶ β⁶ zero). Clipped to `global_limits`.
+    Returns names and (n, 31)."""
+    lim = global_limits()
+    p0 = np.asarray(pose, np.float32)
+    t = math.radians(VARIANT_TWIST_DEG)
+    names, out = ["as found"], [p0.copy()]
+
+    def add(name, changes):
+        p = p0.copy()
+        for k, v in changes.items():
+            p[DOF_INDEX[k]] = v
+        names.append(name)
+        out.append(p)
+
+    for sign in (1.0, -1.0):
+        add(f"torso twist {sign * VARIANT_TWIST_DEG:+.0f} deg", {"gamma2": p0[DOF_INDEX["gamma2"]] + sign * t})
+    for side, g, e in (("left", "gamma4", "beta5"), ("right", "gamma7", "beta8")):
+        for sign in (1.0, -1.0):
+            add(f"{side} upper arm twist {sign * VARIANT_TWIST_DEG:+.0f} deg, elbow bent",
+                {g: p0[DOF_INDEX[g]] + sign * t, e: math.radians(-100.0)})  # fmt: skip
+    legs = {}
+    for (ha, ka), (hb, kb) in (((10, 11), (12, 13)), ((12, 13), (10, 11))):
+        for dof, mirror in (("alpha", -1.0), ("beta", 1.0), ("gamma", -1.0)):
+            legs[f"{dof}{ha}"] = mirror * p0[DOF_INDEX[f"{dof}{hb}"]]
+        legs[f"beta{ka}"] = p0[DOF_INDEX[f"beta{kb}"]]
+    add("legs swapped", legs)
+    # a heading a little off is made up for with the legs twisted (walk07: 19° off, hip twists 50° and -20°
+    # against the truth's -7° and 15°, the knees bending sideways); hence the twists zeroed, at the heading
+    # found and VARIANT_HEADING_DEG either side
+    # and the clavicles at rest: the search raises one 20-30° where the truth's are within 10° (kick: the left
+    # shoulder 130 mm off at α³ 24°)
+    add("clavicles at rest", {"alpha3": 0.0, "beta3": 0.0, "alpha6": 0.0, "beta6": 0.0})
+    flat = {"gamma10": 0.0, "gamma12": 0.0}
+    add("leg twists zeroed", flat)
+    h = math.radians(VARIANT_HEADING_DEG)
+    for sign in (1.0, -1.0):
+        add(f"heading {sign * VARIANT_HEADING_DEG:+.0f} deg, leg twists zeroed",
+            flat | {"gamma1": p0[DOF_INDEX["gamma1"]] + sign * h})  # fmt: skip
+    P = np.stack(out)
+    P[:, 3:] = np.clip(P[:, 3:], lim[3:, 0], lim[3:, 1])
+    return names, P.astype(np.float32)
+
+
 def global_limits() -> np.ndarray:
     """The joint limits of the global search (`body.default_limits` narrowed as the NOTE above says)."""
     from .body import default_limits
@@ -621,7 +706,23 @@ def initialise(
     )
     hull = visual_hull(seq, frame, voxel_mm=config.voxel_mm, coarse_factor=config.coarse_factor, observe_config=oc)
     given = dims is not None
-    dims = dims_from_height(hull.height_mm) if dims is None else dims
+    stature = hull.height_mm
+    if not given and config.stature_frames > 1:
+        # NOTE: one frame's hull is the person's extent in that frame's pose, shorter than the stature by how far
+        # the pose is from upright: kick_left's frame 0 (a leg raised, the trunk leaning) measured 1440 mm for a
+        # 1600 mm skeleton, and every length from it came out 5-15% short. The tallest hull of a few frames
+        # spread over the first `stature_frames` is nearer the upright stature (the stature match below still
+        # scales the body to the first frame's hull at the found pose); at most 10% above the first frame's, so
+        # that one frame whose silhouettes took in something else cannot make a giant.
+        step = max(1, config.stature_frames // 4)
+        hull_of = dict(voxel_mm=config.voxel_mm, coarse_factor=config.coarse_factor, observe_config=oc)
+        for f in range(frame + step, min(frame + config.stature_frames, seq.n_frames), step):
+            try:
+                stature = max(stature, visual_hull(seq, f, **hull_of).height_mm)
+            except ValueError:  # an unreadable or empty frame further on: the first frame's hull is enough
+                continue
+        stature = min(stature, 1.1 * hull.height_mm)
+    dims = dims_from_height(stature) if dims is None else dims
     measured = False  # lengths measured from triangulated keypoints
     if not given and track is not None and keypoint_lengths:
         kd, n_good = dims_from_keypoints(seq.cameras, track, dims)
@@ -630,7 +731,8 @@ def initialise(
         say(f"body lengths from the keypoints of {n_good} of {len(track)} frames" if kd is not None else
             f"body lengths from the stature: only {n_good} of {len(track)} frames triangulate every joint")  # fmt: skip
     say(
-        f"visual hull: {len(hull.voxels)} voxels of {config.voxel_mm:g} mm, height {hull.height_mm:.0f} mm, "
+        f"visual hull: {len(hull.voxels)} voxels of {config.voxel_mm:g} mm, height {hull.height_mm:.0f} mm "
+        f"(the tallest of the first {config.stature_frames} frames: {stature:.0f} mm), "
         f"root ({', '.join(f'{v:.0f}' for v in hull.root)}) mm"
     )
     names, starts = hypotheses(hull, dims, seq.up, config.headings, config.leg_phases)
@@ -672,16 +774,45 @@ def initialise(
     pose, h = p2[h, r], int(order[h])
     table = ", ".join(f"{x.name}: {x.first_fitness:.4f} / {x.fitness:.4f}" for x in hyps)
     say(f"hypotheses (fitness after the first pass / after the search; lower is better): {table}; best: {names[h]}")
+    from .fitness import make_model
+
+    def score(d, poses):
+        model = make_model(Body.create(d, up=seq.up), tracking.fitness)
+        poses = jnp.asarray(np.asarray(poses, np.float32).reshape(-1, N_DOF))
+        return np.asarray(swarm_fitness(model, seq.cameras, obs, poses, None, tracking.fitness))
+
+    def search_from(pose, dims, scales, restarts, seed, what):
+        """Passes ``scales`` from ``pose`` (and, with ``config.variants``, its `variants`); the best-scoring of
+        those results and ``pose`` itself."""
+        vnames, starts = variants(pose) if config.variants else (["as found"], np.asarray(pose)[None])
+        p, _, e = global_search(seq.cameras, obs, dims, starts, scales=scales, restarts=restarts, seed=seed, **common)
+        cands = np.concatenate([np.asarray(pose, np.float32)[None], p.reshape(-1, N_DOF)])
+        f = score(dims, cands)
+        i = int(np.argmin(f))
+        which = "the start itself" if i == 0 else vnames[(i - 1) // p.shape[1]]
+        if config.variants:
+            say(f"{what}: {len(starts)} starts x {p.shape[1]}, fitness {f[0]:.4f} -> {f[i]:.4f} (from {which})")
+        return cands[i], e, i > p.shape[1]  # whether a variant (not the start itself or its own search) won
+
+    if config.polish_scales:
+        pose, e, _ = search_from(pose, dims, config.polish_scales, 1, config.seed + 5, "polish")
+        evals += e
     dims, cal = calibrated(dims, pose) if not given else (dims, None)
 
     def refine(pose, dims, k):
+        # NOTE: with variants, each start is searched once (not `restarts` times: the variants are the restarts),
+        # and a round won by a variant is followed by one more round from it (at most `polish_rounds`)
         if not config.refine_scales:
             return pose, 0
-        p3, f3, e3 = global_search(
-            seq.cameras, obs, dims, pose[None], scales=config.refine_scales, restarts=config.restarts,
-            seed=config.seed + 2 + k, **common
-        )  # fmt: skip
-        return p3[0, int(np.argmin(f3[0]))], e3
+        if not config.variants:
+            return search_from(pose, dims, config.refine_scales, config.restarts, config.seed + 2 + k, "refinement")[:2]
+        total = 0
+        for j in range(config.polish_rounds):
+            pose, e, moved = search_from(pose, dims, config.refine_scales, 1, config.seed + 2 + k + 7 * j, "refinement")
+            total += e
+            if not moved:
+                break
+        return pose, total
 
     # NOTE: the lengths (from the stature and fixed proportions, `dims_from_height`) are fitted to the images
     # at the winner, the joint angles held and the lower foot kept on its spot, then the radii and the pose
@@ -707,11 +838,9 @@ def initialise(
             say(f"lengths calibrated ({scales}; shoulder drop {lcal.shoulder_drop:.0f} deg)")
         pose, e3 = refine(pose, dims, k)
         evals += e3
-    from .fitness import make_model
-
-    model = make_model(Body.create(dims, up=seq.up), tracking.fitness)
-    f_final = float(swarm_fitness(model, seq.cameras, obs, jnp.asarray(pose)[None], None, tracking.fitness)[0])
-    return Initialisation(np.asarray(pose, np.float32), dims, f_final, hull, hyps, names[h], evals, cal, lcal)
+    f_final = float(score(dims, pose)[0])
+    stature = math.nan if given else stature
+    return Initialisation(np.asarray(pose, np.float32), dims, f_final, hull, hyps, names[h], evals, cal, lcal, stature)
 
 
 # ---------------------------------------------------------------------------------------------- keypoints
