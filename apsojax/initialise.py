@@ -550,7 +550,10 @@ def global_search(
     from .track import Memory, TrackerConfig, TrackState
 
     tracking = TrackerConfig() if tracking is None else tracking
-    tracking = dataclasses.replace(tracking, method="hpso", n_particles=int(particles))
+    # NOTE: the keypoints' pose start (`TrackerConfig.keypoint_pose`, apsojax.keypose) is off in the global
+    # search: it would pull every heading hypothesis onto one pose, and the keypoints' pose is already a start
+    # of its own (`keypoint_seed`).
+    tracking = dataclasses.replace(tracking, method="hpso", n_particles=int(particles), keypoint_pose=False)
     starts = np.asarray(starts, np.float32).reshape(-1, N_DOF)
     S, R = len(starts), int(restarts)
     _, hier, run = _searcher(cameras, dims, up, tracking)

@@ -72,6 +72,7 @@ from .fitness import (
     view_weights,
 )
 from .hierarchy import Hierarchy, flat_hierarchy, hpso_hierarchy, scatter_dofs
+from .keypose import keypoint_pose
 
 __all__ = [
     "TrackerConfig",
@@ -102,6 +103,9 @@ class TrackerConfig:
       silhouette; ``"torso"``: of the silhouette within the last estimate's trunk band (not the default: where
       the estimate is far off, the band is too; see the module docstring); ``"none"``: with `predict`.
     - `recover`: detect a lost frame (whole-body fitness against its running statistics) and search it again.
+    - `keypoint_pose`: where a frame's 2D keypoints triangulate to a body (`apsojax.keypose.keypoint_pose`),
+      start the frame from that pose when its whole-body fitness is better than the centre's, and add it to
+      the recovery hypotheses. No effect on a frame without keypoints.
     - `fitness`: the kernel's `FitnessConfig`.
     - `max_iterations`: static cap on PSO moves per search (the schedule stops at 60 for A = 2); a search it
       cuts short is recorded (`FrameRecord.result`).
@@ -121,6 +125,7 @@ class TrackerConfig:
     predict: Literal["none", "velocity", "damped", "ar"] = "none"
     anchor: Literal["none", "centroid", "torso"] = "centroid"
     recover: bool = True
+    keypoint_pose: bool = True
     fitness: FitnessConfig = FitnessConfig()
     max_iterations: int = dataclasses.field(default=200, metadata={"ge": 1, "le": 100_000})
     partial: bool = True
@@ -492,6 +497,23 @@ def _anchor_hypotheses(state: TrackState, centroid, centroid_ok) -> tuple[Float[
     return jnp.stack([state.pose[:3] + centroid - mem.centroid, centroid + mem.offset]), ok
 
 
+def _keypoint_start(problem: Problem, config: TrackerConfig, centre):
+    """The keypoints' pose (`apsojax.keypose.keypoint_pose` from ``centre``), whether it exists, the frame's
+    first-pass start (that pose where it exists and its whole-body fitness is better than ``centre``'s, else
+    ``centre``) and the evaluations spent (2 where it exists, else 0: no keypoints, no work, ``centre``)."""
+    m, cams, obs = problem.model, problem.cameras, problem.observations
+    if not config.keypoint_pose or obs.keypoints is None:
+        return centre, jnp.bool_(False), centre, jnp.int32(0)
+    hyp, ok = keypoint_pose(m.body, cams, obs.keypoints, centre, view_weights(obs))
+
+    def compare():
+        f = swarm_fitness(m, cams, obs, jnp.stack([centre, hyp]), None, config.fitness)
+        return f[1] < f[0]
+
+    take = jax.lax.cond(ok, compare, lambda: jnp.bool_(False))
+    return hyp, ok, jnp.where(take, hyp, centre), jnp.where(ok, 2, 0).astype(jnp.int32)
+
+
 class _Pass(NamedTuple):
     """The carry of the passes loop (pass 0: the frame's search; pass 1: the recovery search)."""
 
@@ -604,6 +626,7 @@ def track_frame(
     # error (the fitness *level* rises for several frames with the images), so `lost_k` is 5; the 300 mm jump
     # of the tests gives z = 8.6-13.8.
     f_dev = jnp.maximum(jnp.maximum(mem.fitness.dev, params.stats.floor), params.lost_floor * jnp.abs(mem.fitness.mean))
+    kp_hyp, kp_ok, start0, kp_evals = _keypoint_start(problem, config, centre)
 
     def one_pass(c: _Pass) -> _Pass:
         first = c.i == 0
@@ -623,8 +646,10 @@ def track_frame(
                 ]
             )
         )
+        hyp = jnp.concatenate([hyp, kp_hyp[None]])  # the keypoints' pose (centre itself where there is none)
         f_hyp = whole(hyp)
-        start = jnp.where(first, centre, hyp[jnp.argmin(f_hyp)])
+        f_hyp = f_hyp.at[-1].set(jnp.where(kp_ok, f_hyp[-1], jnp.inf))  # no keypoints: never picked
+        start = jnp.where(first, start0, hyp[jnp.argmin(f_hyp)])
         levels = jnp.where(first, state.level, adaptive.TOP_LEVEL)
         scale = jnp.where(first | ~root_step, jnp.float32(1.0), params.recover_scale)
         pose, out = hierarchy_pass(start, levels, scale, c.i * 1000)
@@ -635,7 +660,7 @@ def track_frame(
         better = first | (f < c.f)
         pick = lambda new, old: jnp.where(better, new, old)  # noqa: E731
         best_f = pick(f, c.f)
-        evals = jnp.sum(out.evaluations) + 1 + jnp.where(first, 0, hyp.shape[0])
+        evals = jnp.sum(out.evaluations) + 1 + jnp.where(first, kp_evals, hyp.shape[0] - 1 + kp_ok.astype(jnp.int32))
         return _Pass(
             c.i + 1,
             pick(pose, c.pose),

@@ -16,6 +16,7 @@ tracker:                      # static choices: changing one recompiles the fram
   predict: none               # swarm centre: none (last estimate; the paper's) | velocity | damped (x hpso.damping) | ar (AR(1) fitted online, §8)
   anchor: centroid            # root position: centroid (moves with the triangulated silhouette centroid; ours) | torso (the centroid of the silhouette in the last estimate's trunk band) | none (with predict)
   recover: true               # lost-track test (whole-body fitness vs its running statistics) and one recovery pass (ours)
+  keypoint_pose: true         # frames with 2D keypoints: start from the pose they triangulate to where it fits better, and try it in the recovery (ours; apsojax/keypose.py)
   max_iterations: 200         # static cap on PSO moves per search (ours; the schedule itself stops at 60 for A = 2)
   partial: true               # evaluate per particle only the segments a step moves (same values, ~2.5x faster; 2d sampler)
   apf_layers: 10              # apf: annealing layers per frame (ours: 10 x 732 particles = HPSO's 7320 evaluations per frame)

@@ -1,0 +1,151 @@
+"""The keypoints' pose hypothesis (issue 10, apsojax.keypose): in-kernel triangulation and fit on a synthetic rig,
+bad keypoints ignored, the frame's start taken from it, and frames without keypoints tracked exactly as before."""
+
+import dataclasses
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from apsojax import Tracker, TrackerConfig
+from apsojax.body import DOF_INDEX, BodyDims, joint_positions
+from apsojax.cameras import to_camera
+from apsojax.fitness import FitnessConfig
+from apsojax.keypose import keypoint_pose, triangulate, trunk_hypothesis
+
+TINY_FIT = FitnessConfig(silhouette="paper", surface_points=100, edge_points=100, coverage_points=32)
+hypothesis = eqx.filter_jit(trunk_hypothesis)
+full = eqx.filter_jit(keypoint_pose)
+tri = eqx.filter_jit(triangulate)
+
+
+@pytest.fixture(scope="module")
+def rig(example_seq):
+    """A tiny HPSO tracker of the example's cameras and body, and a pose where the example's person stands
+    (frame 3's pelvis), turned, leaning and with bent limbs."""
+    gt = np.asarray(example_seq.ground_truth)
+    dims = BodyDims.from_joints(gt[0])
+    cfg = TrackerConfig(method="hpso", n_particles=4, fitness=TINY_FIT, max_iterations=20)
+    tr = Tracker(example_seq.cameras, dims, cfg, up=example_seq.up)
+    pose = np.zeros(31, np.float32)
+    pose[:3] = gt[3, 0]
+    values = {"alpha1": 0.1, "beta1": 0.25, "gamma1": 1.2, "gamma2": 0.3, "alpha4": 0.3, "beta4": -0.4,
+              "beta5": -0.6, "alpha7": -0.2, "beta7": 0.3, "beta8": -0.3, "beta10": -0.4, "beta11": 0.5,
+              "beta12": 0.2, "beta13": 0.3, "beta9": 0.1}  # fmt: skip
+    for d, v in values.items():  # torso straight (beta2 = 0), clavicles at rest: what the trunk recovers exactly
+        pose[DOF_INDEX[d]] = v
+    return tr, pose
+
+
+def _keypoints(cams, joints, conf=1.0):
+    """The joints seen by every camera: (C, 15, 3) normalised undistorted coordinates and a confidence."""
+    x = np.asarray(to_camera(cams, jnp.asarray(joints)))
+    kp = np.concatenate([x[..., :2] / x[..., 2:], np.full(x.shape[:2] + (1,), conf)], -1)
+    return jnp.asarray(kp, jnp.float32)
+
+
+def test_triangulation_recovers_the_joints_and_drops_a_bad_view(rig):
+    tr, pose = rig
+    J = np.asarray(joint_positions(tr.body, jnp.asarray(pose)))
+    kp = np.array(_keypoints(tr.cameras, J))
+    X, ok = tri(tr.cameras, jnp.asarray(kp))
+    assert np.all(np.asarray(ok)) and np.abs(np.asarray(X) - J).max() < 1.0
+    # one view's lhip 80 px off (a wrong detection), another's rhip NaN, a third's thorax at confidence 0: the
+    # joints still come from the remaining views
+    f = float(tr.cameras.K[0, 0, 0])
+    kp[0, 9, 0] += 80.0 / f
+    kp[1, 12, :2] = np.nan
+    kp[2, 1, 2] = 0.0
+    X, ok = tri(tr.cameras, jnp.asarray(kp))
+    assert np.all(np.asarray(ok)) and np.abs(np.asarray(X) - J).max() < 1.0
+    # a joint with confidence in one view only is not triangulated
+    kp[1:, 4, 2] = 0.0
+    X, ok = tri(tr.cameras, jnp.asarray(kp))
+    assert not bool(ok[4]) and np.all(np.asarray(X[4]) == 0) and bool(ok[5])
+    # views with weight 0 (lost) do not count: the thorax (confidence 0 in view 2) has one view left
+    X, ok = tri(tr.cameras, jnp.asarray(kp), jnp.asarray([0.0, 0.0, 1.0, 1.0]))
+    assert not bool(ok[1]) and bool(ok[0]) and bool(ok[12])
+
+
+def test_trunk_hypothesis_recovers_the_root_and_keeps_the_limbs(rig):
+    tr, pose = rig
+    kp = _keypoints(tr.cameras, joint_positions(tr.body, jnp.asarray(pose)))
+    other = pose.copy()
+    other[:3] += np.array([150.0, -120.0, 40.0], np.float32)  # a slid pelvis, a wrong lean and twist
+    other[3:8] += np.array([-0.2, 0.3, 0.4, 0.2, -0.3], np.float32)
+    other[DOF_INDEX["gamma1"]] -= 2 * np.pi  # a heading one turn away: the hypothesis keeps the turn
+    hyp, ok = hypothesis(tr.body, tr.cameras, kp, jnp.asarray(other))
+    hyp = np.asarray(hyp)
+    assert bool(ok)
+    np.testing.assert_allclose(hyp[:3], pose[:3], atol=1.0)
+    want = pose[3:8].copy()
+    want[2] -= 2 * np.pi
+    np.testing.assert_allclose(hyp[3:8], want, atol=2e-3)
+    # the limbs keep their world directions: the thighs and upper arms point as in `other`; elbows and knees
+    # (one DOF each, after the limbs' first joints) are untouched
+    Jo, Jh = (np.asarray(joint_positions(tr.body, jnp.asarray(p))) for p in (other, hyp))
+    for a, b in ((9, 10), (12, 13), (3, 4), (6, 7)):
+        np.testing.assert_allclose(Jh[b] - Jh[a], Jo[b] - Jo[a], atol=1.0)
+    for d in ("beta5", "beta8", "beta11", "beta13", "alpha3", "beta3"):
+        assert hyp[DOF_INDEX[d]] == other[DOF_INDEX[d]]
+
+
+def test_keypoint_pose_fits_every_joint(rig):
+    tr, pose = rig
+    J = joint_positions(tr.body, jnp.asarray(pose))
+    other = pose.copy()
+    other[:8] += np.array([150.0, -120.0, 40.0, -0.2, 0.3, 0.4, 0.2, -0.3], np.float32)
+    other[8:] += np.where(np.arange(8, 31) % 2, 0.25, -0.2).astype(np.float32)  # every limb off too
+    hyp, ok = full(tr.body, tr.cameras, _keypoints(tr.cameras, J), jnp.asarray(other))
+    assert bool(ok)
+    err = np.linalg.norm(np.asarray(joint_positions(tr.body, hyp)) - np.asarray(J), axis=-1)
+    start = np.linalg.norm(np.asarray(joint_positions(tr.body, jnp.asarray(other))) - np.asarray(J), axis=-1)
+    assert err.max() < 10.0 < 100.0 < start.mean()
+
+
+def test_no_or_bad_keypoints_give_no_hypothesis(rig):
+    tr, pose = rig
+    J = np.asarray(joint_positions(tr.body, jnp.asarray(pose)))
+    p = jnp.asarray(pose)
+    for kp in (
+        np.zeros((tr.cameras.n, 15, 3), np.float32),  # a frame without keypoints
+        np.asarray(_keypoints(tr.cameras, J, conf=0.0)),
+        np.where(np.arange(15)[None, :, None] == 1, np.nan, np.asarray(_keypoints(tr.cameras, J))),  # NaN thorax
+    ):
+        for fn in (hypothesis, full):
+            hyp, ok = fn(tr.body, tr.cameras, jnp.asarray(kp), p)
+            assert not bool(ok)
+            np.testing.assert_array_equal(np.asarray(hyp), pose)
+    # hips collapsed onto one point (e.g. a left/right confusion): not body-shaped, no hypothesis
+    J2 = J.copy()
+    J2[12] = J2[9] + 5.0
+    hyp, ok = hypothesis(tr.body, tr.cameras, _keypoints(tr.cameras, J2), p)
+    assert not bool(ok) and np.array_equal(np.asarray(hyp), pose)
+
+
+def test_frame_starts_from_the_keypoint_pose_and_no_keypoints_change_nothing(rig, example_seq):
+    tr, pose = rig
+    obs = tr.observations(example_seq, 3)
+    assert not np.any(np.asarray(obs.keypoints)[..., 2])  # a rendered sequence: no keypoints
+    start = pose.copy()
+    start[:3] += np.array([250.0, 0.0, 0.0], np.float32)  # beyond the root step's reach
+    states = tr.init(jnp.asarray(start), n_trials=1, seed=0)
+    off = Tracker(tr.cameras, tr.dims, dataclasses.replace(tr.config, keypoint_pose=False), up=example_seq.up)
+    a, ra = tr.step(states, obs)
+    b, rb = off.step(states, obs)
+    for x, y in zip(jax_leaves(ra), jax_leaves(rb)):
+        np.testing.assert_array_equal(x, y)  # bit for bit, evaluations included
+    # the same frame with the keypoints of the true pose: the keypoints' pose start is taken and counted (2 evaluations)
+    kp_obs = obs._replace(keypoints=_keypoints(tr.cameras, joint_positions(tr.body, jnp.asarray(pose))))
+    _, rk = tr.step(states, kp_obs)
+    _, rn = off.step(states, kp_obs)
+    err = lambda r: float(np.linalg.norm(np.asarray(r.pose)[0, :3] - pose[:3]))  # noqa: E731
+    assert err(rk) < err(rn) and err(rk) < 40.0
+    assert int(np.asarray(rk.evaluations)[0]) >= 2
+
+
+def jax_leaves(tree):
+    import jax
+
+    return [np.asarray(x) for x in jax.tree.leaves(tree)]
