@@ -64,6 +64,8 @@ def main(argv=None) -> int:
         "worst_frame": int(frames[per_frame.argmax()]),
         "frames_over_100mm": int((per_frame > 100).sum()),
         "evaluations_per_frame": float(np.asarray(res.evaluations).mean()),
+        "lost_frames": int(np.asarray(res.lost).sum()),
+        "repeats_per_frame": float(np.asarray(res.repeats).sum(-1).mean()),
         "per_joint_worst_mm": {j: round(float(e)) for j, e in zip(JOINT_NAMES, err.max(0))},
         "per_joint_mean_mm": {j: round(float(e)) for j, e in zip(JOINT_NAMES, err.mean(0))},
         "per_frame_mm": [round(float(e), 1) for e in per_frame],

@@ -124,28 +124,27 @@ def test_no_or_bad_keypoints_give_no_hypothesis(rig):
     assert not bool(ok) and np.array_equal(np.asarray(hyp), pose)
 
 
-def test_frame_starts_from_the_keypoint_pose_and_no_keypoints_change_nothing(rig, example_seq):
+def test_frame_start_is_the_keypoint_pose_and_without_keypoints_the_centre_itself(rig, example_seq):
+    """The frame program's start (`apsojax.track._keypoint_start`): without keypoints exactly the centre and no
+    evaluation (the example's whole track is bit for bit the base commit's, experiments/pose2sim_demo_results.md
+    Session 7); with the true pose's keypoints, that pose, 2 evaluations; with the option off, the centre."""
+    from apsojax.track import _keypoint_start
+
+    start_fn = eqx.filter_jit(_keypoint_start)
     tr, pose = rig
     obs = tr.observations(example_seq, 3)
     assert not np.any(np.asarray(obs.keypoints)[..., 2])  # a rendered sequence: no keypoints
-    start = pose.copy()
-    start[:3] += np.array([250.0, 0.0, 0.0], np.float32)  # beyond the root step's reach
-    states = tr.init(jnp.asarray(start), n_trials=1, seed=0)
-    off = Tracker(tr.cameras, tr.dims, dataclasses.replace(tr.config, keypoint_pose=False), up=example_seq.up)
-    a, ra = tr.step(states, obs)
-    b, rb = off.step(states, obs)
-    for x, y in zip(jax_leaves(ra), jax_leaves(rb)):
-        np.testing.assert_array_equal(x, y)  # bit for bit, evaluations included
-    # the same frame with the keypoints of the true pose: the keypoints' pose start is taken and counted (2 evaluations)
+    centre = pose.copy()
+    centre[:3] += np.array([250.0, 0.0, 0.0], np.float32)  # beyond the root step's reach (2 boxes of 100 mm)
+    centre = jnp.asarray(centre)
+    hyp, ok, start, evals = start_fn(tr.problem(obs), tr.config, centre)
+    assert not bool(ok) and int(evals) == 0
+    np.testing.assert_array_equal(np.asarray(start), np.asarray(centre))
+    np.testing.assert_array_equal(np.asarray(hyp), np.asarray(centre))
     kp_obs = obs._replace(keypoints=_keypoints(tr.cameras, joint_positions(tr.body, jnp.asarray(pose))))
-    _, rk = tr.step(states, kp_obs)
-    _, rn = off.step(states, kp_obs)
-    err = lambda r: float(np.linalg.norm(np.asarray(r.pose)[0, :3] - pose[:3]))  # noqa: E731
-    assert err(rk) < err(rn) and err(rk) < 40.0
-    assert int(np.asarray(rk.evaluations)[0]) >= 2
-
-
-def jax_leaves(tree):
-    import jax
-
-    return [np.asarray(x) for x in jax.tree.leaves(tree)]
+    hyp, ok, start, evals = start_fn(tr.problem(kp_obs), tr.config, centre)
+    assert bool(ok) and int(evals) == 2
+    assert np.linalg.norm(np.asarray(start)[:3] - pose[:3]) < 10.0
+    off = dataclasses.replace(tr.config, keypoint_pose=False)
+    *_, start, evals = start_fn(tr.problem(kp_obs), off, centre)
+    assert int(evals) == 0 and np.array_equal(np.asarray(start), np.asarray(centre))
