@@ -627,6 +627,7 @@ def track_frame(
     # of the tests gives z = 8.6-13.8.
     f_dev = jnp.maximum(jnp.maximum(mem.fitness.dev, params.stats.floor), params.lost_floor * jnp.abs(mem.fitness.mean))
     kp_hyp, kp_ok, start0, kp_evals = _keypoint_start(problem, config, centre)
+    use_kp = config.keypoint_pose and obs.keypoints is not None  # static: off, the program is the one before
 
     def one_pass(c: _Pass) -> _Pass:
         first = c.i == 0
@@ -646,9 +647,11 @@ def track_frame(
                 ]
             )
         )
-        hyp = jnp.concatenate([hyp, kp_hyp[None]])  # the keypoints' pose (centre itself where there is none)
+        if use_kp:  # the keypoints' pose (the centre itself where there is none: then never picked)
+            hyp = jnp.concatenate([hyp, kp_hyp[None]])
         f_hyp = whole(hyp)
-        f_hyp = f_hyp.at[-1].set(jnp.where(kp_ok, f_hyp[-1], jnp.inf))  # no keypoints: never picked
+        if use_kp:
+            f_hyp = f_hyp.at[-1].set(jnp.where(kp_ok, f_hyp[-1], jnp.inf))
         start = jnp.where(first, start0, hyp[jnp.argmin(f_hyp)])
         levels = jnp.where(first, state.level, adaptive.TOP_LEVEL)
         scale = jnp.where(first | ~root_step, jnp.float32(1.0), params.recover_scale)
@@ -660,7 +663,8 @@ def track_frame(
         better = first | (f < c.f)
         pick = lambda new, old: jnp.where(better, new, old)  # noqa: E731
         best_f = pick(f, c.f)
-        evals = jnp.sum(out.evaluations) + 1 + jnp.where(first, kp_evals, hyp.shape[0] - 1 + kp_ok.astype(jnp.int32))
+        n_hyp = hyp.shape[0] - 1 + kp_ok.astype(jnp.int32) if use_kp else hyp.shape[0]
+        evals = jnp.sum(out.evaluations) + 1 + jnp.where(first, kp_evals, n_hyp)
         return _Pass(
             c.i + 1,
             pick(pose, c.pose),
