@@ -775,7 +775,8 @@ def initialise(
                  for i, (n, s) in enumerate(zip(names, starts)))  # fmt: skip
     h, r = np.unravel_index(int(np.argmin(f2)), f2.shape)
     pose, h = p2[h, r], int(order[h])
-    table = ", ".join(f"{x.name}: {x.first_fitness:.4f} / {x.fitness:.4f}" for x in hyps)
+    searched = lambda f: f"{f:.4f}" if math.isfinite(f) else "not kept"  # noqa: E731 (dropped after the first pass)
+    table = ", ".join(f"{x.name}: {x.first_fitness:.4f} / {searched(x.fitness)}" for x in hyps)
     say(f"hypotheses (fitness after the first pass / after the search; lower is better): {table}; best: {names[h]}")
     from .fitness import make_model
 

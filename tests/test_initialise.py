@@ -111,6 +111,7 @@ def test_cli_track_without_ground_truth_self_initialises(example_path, tmp_path,
     text = capsys.readouterr().out
     assert rc == 0, text
     assert "Self-initialised frame 0" in text and "hull height" in text
+    assert "not kept" in text and "nan" not in text  # a hypothesis dropped after the first pass is said so
     summary = json.loads((out / "summary.json").read_text())
     assert summary["initialisation"]["chosen"] in {h["name"] for h in summary["initialisation"]["hypotheses"]}
     assert "self-initialised" in summary["initial_pose"]
