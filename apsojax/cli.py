@@ -514,6 +514,11 @@ def _resume(args, seq, cfg, start: int, stop: int, out: Path):
         raise CLIError(f"{out / 'initial_pose.npy'}: not a finite pose of 31 values; the run cannot be resumed")
     tracker = cfg.tracker(seq, frame=start, dims=dims)
     folder = info.get("keypoints")  # the run tracked with a keypoint term: the rest of it does too
+    given = args.keypoints if isinstance(args.keypoints, str) else None
+    if given is not None and (folder is None or Path(given).resolve() != Path(folder).resolve()):
+        ran = f"with keypoints {folder}" if folder is not None else "without keypoints"
+        what = f"the run tracked {ran}, not --keypoints {given}"
+        raise CLIError(f"{out}: --resume needs the run's own command: {what}", 2)
     if folder is not None:
         if args.keypoints is False:
             raise CLIError(f"{out}: --resume needs the run's own command: the run tracked with keypoints {folder}", 2)

@@ -107,4 +107,14 @@ def test_a_run_that_tracked_with_keypoints_resumes_only_with_them(runs, example_
     assert missing.returncode == 1 and str(gone) in missing.stderr and "cannot be resumed" in missing.stderr
     without = _track(example_path, cfg, out, "--resume", "--no-keypoints")
     assert without.returncode == 2 and "tracked with keypoints" in without.stderr
+    other = tmp_path / "other_pose2d"
+    other.mkdir()
+    switched = _track(example_path, cfg, out, "--resume", "--keypoints", str(other))
+    assert switched.returncode == 2 and "tracked with keypoints" in switched.stderr and str(other) in switched.stderr
+    plain = tmp_path / "plain"  # a run without keypoints is not resumed with some
+    shutil.copytree(d / "ref", plain)
+    info["keypoints"] = None
+    (plain / "summary.json").write_text(json.dumps(info))
+    added = _track(example_path, cfg, plain, "--resume", "--keypoints", str(other))
+    assert added.returncode == 2 and "without keypoints" in added.stderr
     assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before  # nothing touched
