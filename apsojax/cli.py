@@ -375,19 +375,10 @@ def _self_initialise(seq, cfg, *, start: int, keypoints=None, keypoint_lengths: 
     carries what was done (``tracker.initialisation``) for the run's summary.json. With 2D keypoints (given,
     or the import's) they also give the body lengths (unless ``keypoint_lengths`` is False) and every frame's
     keypoint term while tracking (``tracker.keypoints``; `apsojax.fitness`, ``fitness.keypoint_weight``)."""
-    import numpy as np
-
-    from .initialise import initialise, sequence_keypoints
+    from .initialise import initialise
 
     dims = cfg.body_dims()
-    if keypoints is None:  # those the import used (capture/report.yaml), if still there; --no-keypoints: none
-        keypoints = _imported_keypoints(seq)
-        if keypoints is not None:
-            print(f"{seq.path}: using the 2D keypoints the import used, {keypoints} (--no-keypoints: without)")
-    elif keypoints is False:
-        keypoints = None
-    if keypoints is not None and not Path(keypoints).is_dir():
-        raise CLIError(f"--keypoints {keypoints}: not a folder (expected DIR/<camera>/*.json, OpenPose)", 2)
+    keypoints = _keypoint_folder(seq, keypoints)  # given, else the import's; --no-keypoints: none
     print(
         f"{seq.path}: no ground truth and no --init-pose: initialising frame {start} from the images "
         "(visual hull, global search)",
@@ -398,20 +389,11 @@ def _self_initialise(seq, cfg, *, start: int, keypoints=None, keypoint_lengths: 
             seq, start, tracking=cfg.tracking, observe_config=cfg.observe, dims=dims, keypoints=keypoints,
             keypoint_lengths=keypoint_lengths, progress=print,
         )  # fmt: skip
-        track = None if keypoints is None else sequence_keypoints(seq, keypoints)
     except ValueError as e:
         raise CLIError(_one_line(e)) from e
     tracker = cfg.tracker(seq, frame=start, pose=res.pose, dims=res.dims)
     tracker.initialisation = res
-    if track is not None and cfg.tracking.fitness.keypoint_weight > 0:
-        tracker.keypoints = track
-        tracker.keypoint_source = str(Path(keypoints).resolve())  # summary.json's `keypoints`: --resume reads it
-        seen = float(np.mean(track[..., 2] > 0))
-        print(
-            f"keypoint term while tracking: {len(track)} frames, {100 * seen:.0f}% of (frame, camera, joint) "
-            f"known (fitness.keypoint_weight {cfg.tracking.fitness.keypoint_weight:g}; --no-keypoints: without)",
-            flush=True,
-        )
+    _attach_keypoints(tracker, seq, keypoints, cfg)
     print(
         f"Self-initialised frame {start}: hull height {res.hull.height_mm:.0f} mm ({res.hull.voxel_mm:g} mm voxels), "
         f"hypothesis '{res.chosen}' of {len(res.hypotheses)}, fitness {res.fitness:.4f}, "
