@@ -146,6 +146,7 @@ class HPSOSettings:
     velocity_gain: float = _setting(_CREATE["velocity_gain"], ge=0, le=2)
     anchor_gain: float = _setting(_CREATE["anchor_gain"], ge=0, le=1)
     anchor_radius: float = _setting(_CREATE["anchor_radius"], gt=0)
+    trunk_inertia: float = _setting(_CREATE["trunk_inertia"], gt=0, le=2)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -392,6 +393,7 @@ class RunConfig:
             velocity_gain=self.hpso.velocity_gain,
             anchor_gain=self.hpso.anchor_gain,
             anchor_radius=self.hpso.anchor_radius,
+            trunk_inertia=self.hpso.trunk_inertia,
         )
 
     def tracker(self, seq, *, frame: int = 0, pose=None, dims=None, hierarchy=None):

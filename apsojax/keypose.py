@@ -38,7 +38,7 @@ about twice OpenPose's 14-19 px leave-one-camera-out median at full size, `apsoj
 
 # joint indices (apsojax.joints.JOINT_NAMES)
 _PELVIS, _THORAX, _LSH, _RSH, _LHIP, _RHIP = 0, 1, 3, 6, 9, 12
-_TRUNK_DOFS = tuple(DOF_INDEX[n] for n in ("rx", "ry", "rz", "alpha1", "beta1", "gamma1", "beta2", "gamma2"))
+TRUNK_DOFS = tuple(DOF_INDEX[n] for n in ("rx", "ry", "rz", "alpha1", "beta1", "gamma1", "beta2", "gamma2"))
 # the limbs' first joints (3 DOF each, Rx Ry Rz) that `keep_limbs` turns so the limbs keep their world directions
 _LIMB_ROOTS = tuple(NODE_INDEX[n] for n in ("lshoulder", "rshoulder", "head", "lhip", "rhip"))
 
@@ -174,7 +174,7 @@ def trunk_hypothesis(
         & jnp.isfinite(gamma2)
     )  # from the keypoints alone, not from ``pose`` (see `keypoint_pose`)
     values = jnp.stack([pelvis[0], pelvis[1], pelvis[2], alpha1, beta1, gamma1, jnp.float32(0.0), gamma2])
-    hyp = keep_limbs(body, pose, body.clip(pose.at[jnp.asarray(_TRUNK_DOFS)].set(values.astype(pose.dtype))))
+    hyp = keep_limbs(body, pose, body.clip(pose.at[jnp.asarray(TRUNK_DOFS)].set(values.astype(pose.dtype))))
     return jnp.where(ok, hyp, pose), ok
 
 

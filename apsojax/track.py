@@ -77,7 +77,7 @@ from .fitness import (
     view_weights,
 )
 from .hierarchy import Hierarchy, flat_hierarchy, hpso_hierarchy, scatter_dofs
-from .keypose import keypoint_pose
+from .keypose import TRUNK_DOFS, keep_limbs, keypoint_pose
 
 __all__ = [
     "TrackerConfig",
@@ -111,6 +111,8 @@ class TrackerConfig:
     - `keypoint_pose`: where a frame's 2D keypoints triangulate to a body (`apsojax.keypose.keypoint_pose`),
       start the frame from that pose when its whole-body fitness is better than the centre's, and add it to
       the recovery hypotheses. No effect on a frame without keypoints.
+    - `trunk_refine`: after each pass's hierarchy, search the trunk's 8 DOFs (root position and orientation,
+      torso) once more with the limbs keeping their world directions (`trunk_search`), by whole-body fitness.
     - `fitness`: the kernel's `FitnessConfig`.
     - `max_iterations`: static cap on PSO moves per search (the schedule stops at 60 for A = 2); a search it
       cuts short is recorded (`FrameRecord.result`).
@@ -131,6 +133,7 @@ class TrackerConfig:
     anchor: Literal["none", "centroid", "torso"] = "centroid"
     recover: bool = True
     keypoint_pose: bool = True
+    trunk_refine: bool = True
     fitness: FitnessConfig = FitnessConfig()
     max_iterations: int = dataclasses.field(default=200, metadata={"ge": 1, "le": 100_000})
     partial: bool = True
@@ -196,6 +199,7 @@ class TrackerParams(eqx.Module):
     velocity_gain: Float[Array, ""]  # particle 4 (swarms of 6 or more) at last + velocity_gain × velocity (0: off)
     anchor_gain: Float[Array, ""]  # anchor: the centre's root moves by this × the centroid's shift
     anchor_radius: Float[Array, ""]  # anchor="torso": the trunk band's half-width (mm)
+    trunk_inertia: Float[Array, ""]  # trunk_refine: the trunk search's starting inertia A (its box: A/2 × Table 2's)
 
     @classmethod
     def create(
@@ -222,6 +226,7 @@ class TrackerParams(eqx.Module):
         velocity_gain: float = 1.0,
         anchor_gain: float = 1.0,
         anchor_radius: float = 200.0,
+        trunk_inertia: float = 0.5,
     ) -> "TrackerParams":
         """Without ``thresholds`` (HPSO, PSO) τ0 = τ1 = −inf: a step never repeats. ``rule`` (APSO): ``"fixed"``
         uses ``thresholds`` (§6.2), ``"online"`` the running statistics; default: fixed when ``thresholds``
@@ -261,6 +266,7 @@ class TrackerParams(eqx.Module):
             velocity_gain=f(velocity_gain),
             anchor_gain=f(anchor_gain),
             anchor_radius=f(anchor_radius),
+            trunk_inertia=f(trunk_inertia),
         )
 
 
@@ -540,6 +546,38 @@ def _keypoint_start(problem: Problem, config: TrackerConfig, centre):
     return hyp, ok, jnp.where(take, hyp, centre), jnp.where(ok, 2, 0).astype(jnp.int32)
 
 
+def trunk_search(
+    problem: Problem, params: TrackerParams, config: TrackerConfig, pose, key: PRNGKeyArray
+) -> tuple[Float[Array, " 31"], Int[Array, ""]]:
+    """The trunk searched once more with the limbs held in the world (issue 9; not in the paper): one PSO over
+    the 8 trunk DOFs (root position and orientation, torso: `apsojax.keypose.TRUNK_DOFS`) whose particles are
+    ``pose`` with those DOFs replaced and the upper arms, head and thighs turned back to the world directions
+    they have in ``pose`` (`apsojax.keypose.keep_limbs`), scored by the whole-body fitness. Its box is the
+    hierarchy's A = 2 box of each DOF × ``trunk_inertia`` / 2, its starting inertia ``trunk_inertia``; particle 0
+    is ``pose``, so the result is never worse by whole-body fitness. Returns the pose and the evaluations."""
+    # NOTE (RESULTS §14, §16): Table 2 moves the root position, its orientation and the torso one step at a
+    # time, each scored with the limbs as they are. Where the trunk drifts (a pelvis pitched 40° forward with
+    # the torso and both thighs compensating, the root slid 110 mm: kick_left) every single step prefers to
+    # keep the compensations, so no step undoes them. Turning the trunk with the limbs kept in the world is the
+    # move that does: the legs and arms stay where the images put them while the trunk returns.
+    m, cams, obs, hier = problem.model, problem.cameras, problem.observations, problem.hierarchy
+    body = m.body
+    idx = jnp.asarray(TRUNK_DOFS, jnp.int32)
+    half = jnp.zeros(N_DOF, jnp.float32).at[hier.dof_index].max(jnp.where(hier.dof_valid, hier.half_range, 0.0))
+    A = params.trunk_inertia
+    box = half[idx] * params.range_scale * (A / 2.0)
+    x0 = pose[idx]
+    reach = jnp.where(box > 0, params.bound_factor * box, 0.0)
+    bounds = pso.Bounds(jnp.maximum(body.lower[idx], x0 - reach), jnp.minimum(body.upper[idx], x0 + reach))
+    moved = jax.vmap(lambda x: keep_limbs(body, pose, pose.at[idx].set(x)))
+    fn = lambda X, _: swarm_fitness(m, cams, obs, moved(X), None, config.fitness)  # noqa: E731
+    swarm = pso.init_swarm(key, x0, box, bounds, config.particles, include_centre=True)
+    sol = pso.minimise(fn, pso.PSO(params.pso.with_inertia(A), config.max_iterations), swarm, bounds)
+    # particle 0 is `pose` itself (not keep_limbs(pose, pose), which rounds): unchanged unless beaten
+    new = jnp.where(jnp.all(sol.x == x0), pose, moved(sol.x[None])[0])
+    return new, sol.n_evaluations
+
+
 class _Pass(NamedTuple):
     """The carry of the passes loop (pass 0: the frame's search; pass 1: the recovery search)."""
 
@@ -689,6 +727,9 @@ def track_frame(
         levels = jnp.where(first, state.level, adaptive.TOP_LEVEL)
         scale = jnp.where(first | ~root_step, jnp.float32(1.0), params.recover_scale)
         pose, out = hierarchy_pass(start, levels, scale, c.i * 1000)
+        trunk_evals = jnp.int32(0)
+        if config.trunk_refine:
+            pose, trunk_evals = trunk_search(problem, params, config, pose, jax.random.fold_in(k_frame, 999 + c.i))
         f = whole(pose[None])[0]
         z = jnp.where(seen, (f - mem.fitness.mean) / f_dev, 0.0)
         tested = state.frame >= params.lost_warmup
@@ -697,7 +738,7 @@ def track_frame(
         pick = lambda new, old: jnp.where(better, new, old)  # noqa: E731
         best_f = pick(f, c.f)
         n_hyp = hyp.shape[0] - 1 + kp_ok.astype(jnp.int32) if use_kp else hyp.shape[0]
-        evals = jnp.sum(out.evaluations) + 1 + jnp.where(first, kp_evals, n_hyp)
+        evals = jnp.sum(out.evaluations) + trunk_evals + 1 + jnp.where(first, kp_evals, n_hyp)
         return _Pass(
             c.i + 1,
             pick(pose, c.pose),
