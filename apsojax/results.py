@@ -103,13 +103,11 @@ class TrackResult(NamedTuple):
     repeats: np.ndarray
     evaluations: np.ndarray
     result: np.ndarray
-    next_level: np.ndarray  # the inertia level each step starts the next frame with (with `poses`, what a
-    # resumed run needs: see `resume_state`)
+    next_level: np.ndarray  # the inertia level each step starts the next frame with (with `poses` and
+    # `memory`, what a resumed run needs: see `resume_state`)
     views: np.ndarray  # (trials, frames, C) bool: the views each frame was scored on (False: lost, skipped)
     # NOTE: per trial although every trial of a frame reads the same views: it is a FrameRecord field like the
     # others, so the run folder, resume, chunks and multi-host gathering carry it with no code of their own.
-    next_level: np.ndarray  # the inertia level each step starts the next frame with (with `poses` and
-    # `memory`, what a resumed run needs: see `resume_state`)
     lost: np.ndarray  # the frame failed the lost-track test (apsojax.track)
     recovered: np.ndarray  # ... and its recovery pass passed it
     fitness_z: np.ndarray  # the lost-track test's statistic

@@ -112,7 +112,8 @@ class TrackerConfig:
       start the frame from that pose when its whole-body fitness is better than the centre's, and add it to
       the recovery hypotheses. No effect on a frame without keypoints.
     - `trunk_refine`: after each pass's hierarchy, search the trunk's 8 DOFs (root position and orientation,
-      torso) once more with the limbs keeping their world directions (`trunk_search`), by whole-body fitness.
+      torso) once more with the limbs keeping their world directions (`trunk_search`), scored on the whole body
+      (``"whole"``) or on the segments the hierarchy's trunk steps score (``"placed"``); ``"none"``: off.
     - `fitness`: the kernel's `FitnessConfig`.
     - `max_iterations`: static cap on PSO moves per search (the schedule stops at 60 for A = 2); a search it
       cuts short is recorded (`FrameRecord.result`).
@@ -133,7 +134,7 @@ class TrackerConfig:
     anchor: Literal["none", "centroid", "torso"] = "centroid"
     recover: bool = True
     keypoint_pose: bool = True
-    trunk_refine: bool = True
+    trunk_refine: Literal["none", "whole", "placed"] = "none"
     fitness: FitnessConfig = FitnessConfig()
     max_iterations: int = dataclasses.field(default=200, metadata={"ge": 1, "le": 100_000})
     partial: bool = True
@@ -149,6 +150,8 @@ class TrackerConfig:
             raise ValueError(f"scoring must be 'placed' or 'whole', got {self.scoring!r}")
         if self.predict not in ("none", "velocity", "damped", "ar"):
             raise ValueError(f"predict must be 'none', 'velocity', 'damped' or 'ar', got {self.predict!r}")
+        if self.trunk_refine not in ("none", "whole", "placed"):
+            raise ValueError(f"trunk_refine must be 'none', 'whole' or 'placed', got {self.trunk_refine!r}")
         if self.anchor not in ("none", "centroid", "torso"):
             raise ValueError(f"anchor must be 'none', 'centroid' or 'torso', got {self.anchor!r}")
         if self.n_particles < 2 or self.flat_particles < 2:
@@ -570,7 +573,17 @@ def trunk_search(
     reach = jnp.where(box > 0, params.bound_factor * box, 0.0)
     bounds = pso.Bounds(jnp.maximum(body.lower[idx], x0 - reach), jnp.minimum(body.upper[idx], x0 + reach))
     moved = jax.vmap(lambda x: keep_limbs(body, pose, pose.at[idx].set(x)))
-    fn = lambda X, _: swarm_fitness(m, cams, obs, moved(X), None, config.fitness)  # noqa: E731
+    if config.trunk_refine == "placed":
+        # the segments the last step that moves a trunk DOF scores (Table 2, "placed": the trunk and the upper
+        # arms), the image silhouette the others cover at ``pose`` left out, as a step's fitness does
+        last = jnp.max(
+            jnp.where(jnp.any(hier.dof_valid & jnp.isin(hier.dof_index, idx), axis=1), jnp.arange(hier.n_steps), 0)
+        )
+        w = hier.seg_weights[last]
+        covered = coverage(m, cams, obs, pose, w <= 0) if config.fitness.silhouette == "symmetric" else None
+        fn = lambda X, _: swarm_fitness(m, cams, obs, moved(X), w, config.fitness, covered)  # noqa: E731
+    else:
+        fn = lambda X, _: swarm_fitness(m, cams, obs, moved(X), None, config.fitness)  # noqa: E731
     swarm = pso.init_swarm(key, x0, box, bounds, config.particles, include_centre=True)
     sol = pso.minimise(fn, pso.PSO(params.pso.with_inertia(A), config.max_iterations), swarm, bounds)
     # particle 0 is `pose` itself (not keep_limbs(pose, pose), which rounds): unchanged unless beaten
@@ -728,7 +741,7 @@ def track_frame(
         scale = jnp.where(first | ~root_step, jnp.float32(1.0), params.recover_scale)
         pose, out = hierarchy_pass(start, levels, scale, c.i * 1000)
         trunk_evals = jnp.int32(0)
-        if config.trunk_refine:
+        if config.trunk_refine != "none":
             pose, trunk_evals = trunk_search(problem, params, config, pose, jax.random.fold_in(k_frame, 999 + c.i))
         f = whole(pose[None])[0]
         z = jnp.where(seen, (f - mem.fitness.mean) / f_dev, 0.0)

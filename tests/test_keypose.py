@@ -148,3 +148,39 @@ def test_frame_start_is_the_keypoint_pose_and_without_keypoints_the_centre_itsel
     off = dataclasses.replace(tr.config, keypoint_pose=False)
     *_, start, evals = start_fn(tr.problem(kp_obs), off, centre)
     assert int(evals) == 0 and np.array_equal(np.asarray(start), np.asarray(centre))
+
+
+def test_trunk_search_undoes_a_coupled_trunk_drift_and_never_scores_worse(
+    example_tracker, example_gt_poses, example_obs
+):
+    """`apsojax.track.trunk_search` (issue 9, RESULTS §16): the example's frame-3 truth with the trunk drifted
+    the way the kicks drift (pelvis pitched 15° and turned, root slid 50 mm, the torso re-bent) and every limb
+    kept where it was in the world (`keep_limbs`), so no single Table 2 step undoes it. The trunk search, limbs
+    held in the world, brings the trunk back (pelvis, thorax and the whole skeleton closer to the truth) and
+    its whole-body fitness is better; from the truth itself it scores no worse than the truth."""
+    from apsojax.fitness import swarm_fitness
+    from apsojax.keypose import keep_limbs
+    from apsojax.track import trunk_search
+
+    tr = example_tracker
+    search = eqx.filter_jit(trunk_search)
+    truth = jnp.asarray(example_gt_poses[3])
+    drift = {"rx": 35.0, "ry": -35.0, "beta1": np.deg2rad(15.0), "gamma1": np.deg2rad(8.0), "beta2": np.deg2rad(-8.0)}
+    moved = truth
+    for d, v in drift.items():
+        moved = moved.at[DOF_INDEX[d]].add(v)
+    drifted = keep_limbs(tr.body, truth, moved)
+    problem = tr.problem(example_obs[3])
+    params = eqx.tree_at(lambda p: p.trunk_inertia, tr.params, jnp.float32(2.0))
+    key = __import__("jax").random.PRNGKey(0)
+    fit = lambda p: float(swarm_fitness(tr.model, tr.cameras, example_obs[3], p[None], None, tr.config.fitness)[0])  # noqa: E731
+    cfg = dataclasses.replace(tr.config, trunk_refine="whole")
+    out, evals = search(problem, params, cfg, drifted, key)
+    J = lambda p: np.asarray(joint_positions(tr.body, p))  # noqa: E731
+    err = lambda p: np.linalg.norm(J(p) - J(truth), axis=1)  # noqa: E731
+    assert int(evals) > tr.config.n_particles  # it searched
+    assert fit(out) < fit(drifted) - 0.02
+    assert err(out).mean() < 0.5 * err(drifted).mean(), (err(out).mean(), err(drifted).mean())
+    assert err(out)[:2].max() < 0.5 * err(drifted)[:2].max()  # pelvis and thorax
+    same, _ = search(problem, params, cfg, truth, key)
+    assert fit(same) <= fit(truth) + 1e-6
