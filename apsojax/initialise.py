@@ -637,8 +637,12 @@ def global_search(
     tracking = TrackerConfig() if tracking is None else tracking
     # NOTE: the keypoints' pose start (`TrackerConfig.keypoint_pose`, apsojax.keypose) is off in the global
     # search: it would pull every heading hypothesis onto one pose, and the keypoints' pose is already a start
-    # of its own (`keypoint_seed`).
-    tracking = dataclasses.replace(tracking, method="hpso", n_particles=int(particles), keypoint_pose=False)
+    # of its own (`keypoint_seed`). The trunk search (`TrackerConfig.trunk_refine`) is off too: the
+    # self-initialisation's cost and results (RESULTS §13) were measured without it, and its polish
+    # (`variants`) already moves the trunk with whole-body hypotheses.
+    tracking = dataclasses.replace(
+        tracking, method="hpso", n_particles=int(particles), keypoint_pose=False, trunk_refine="none"
+    )
     starts = np.asarray(starts, np.float32).reshape(-1, N_DOF)
     S, R = len(starts), int(restarts)
     _, hier, run = _searcher(cameras, dims, up, tracking)

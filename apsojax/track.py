@@ -134,7 +134,7 @@ class TrackerConfig:
     anchor: Literal["none", "centroid", "torso"] = "centroid"
     recover: bool = True
     keypoint_pose: bool = True
-    trunk_refine: Literal["none", "whole", "placed"] = "none"
+    trunk_refine: Literal["none", "whole", "placed"] = "placed"
     fitness: FitnessConfig = FitnessConfig()
     max_iterations: int = dataclasses.field(default=200, metadata={"ge": 1, "le": 100_000})
     partial: bool = True
