@@ -64,7 +64,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray
 
 from . import adaptive, pso
-from .body import N_DOF, joint_positions
+from .body import DOF_INDEX, N_DOF, joint_positions
 from .cameras import Cameras
 from .fitness import (
     FitnessConfig,
@@ -557,7 +557,8 @@ def trunk_search(
     ``pose`` with those DOFs replaced and the upper arms, head and thighs turned back to the world directions
     they have in ``pose`` (`apsojax.keypose.keep_limbs`), scored by the whole-body fitness. Its box is the
     hierarchy's A = 2 box of each DOF × ``trunk_inertia`` / 2, its starting inertia ``trunk_inertia``; particle 0
-    is ``pose``, so the result is never worse by whole-body fitness. Returns the pose and the evaluations."""
+    is ``pose``, so the result is never worse by its fitness; the swarm has ``n_particles`` (the steps' size,
+    also under the flat baseline). Returns the pose and the evaluations."""
     # NOTE (RESULTS §14, §16): Table 2 moves the root position, its orientation and the torso one step at a
     # time, each scored with the limbs as they are. Where the trunk drifts (a pelvis pitched 40° forward with
     # the torso and both thighs compensating, the root slid 110 mm: kick_left) every single step prefers to
@@ -584,7 +585,7 @@ def trunk_search(
         fn = lambda X, _: swarm_fitness(m, cams, obs, moved(X), w, config.fitness, covered)  # noqa: E731
     else:
         fn = lambda X, _: swarm_fitness(m, cams, obs, moved(X), None, config.fitness)  # noqa: E731
-    swarm = pso.init_swarm(key, x0, box, bounds, config.particles, include_centre=True)
+    swarm = pso.init_swarm(key, x0, box, bounds, config.n_particles, include_centre=True)
     sol = pso.minimise(fn, pso.PSO(params.pso.with_inertia(A), config.max_iterations), swarm, bounds)
     # particle 0 is `pose` itself (not keep_limbs(pose, pose), which rounds): unchanged unless beaten
     new = jnp.where(jnp.all(sol.x == x0), pose, moved(sol.x[None])[0])
@@ -712,6 +713,8 @@ def track_frame(
     f_dev = jnp.maximum(jnp.maximum(mem.fitness.dev, params.stats.floor), params.lost_floor * jnp.abs(mem.fitness.mean))
     kp_hyp, kp_ok, start0, kp_evals = _keypoint_start(problem, config, centre)
     use_kp = config.keypoint_pose and obs.keypoints is not None  # static: off, the program is the one before
+    # static: the trunk search where the hierarchy searches a trunk DOF at all (a user's hierarchy may not)
+    trunk_on = config.trunk_refine != "none" and any(DOF_INDEX[d] in TRUNK_DOFS for st in hier.steps for d in st.dofs)
 
     def one_pass(c: _Pass) -> _Pass:
         first = c.i == 0
@@ -741,7 +744,7 @@ def track_frame(
         scale = jnp.where(first | ~root_step, jnp.float32(1.0), params.recover_scale)
         pose, out = hierarchy_pass(start, levels, scale, c.i * 1000)
         trunk_evals = jnp.int32(0)
-        if config.trunk_refine != "none":
+        if trunk_on:
             pose, trunk_evals = trunk_search(problem, params, config, pose, jax.random.fold_in(k_frame, 999 + c.i))
         f = whole(pose[None])[0]
         z = jnp.where(seen, (f - mem.fitness.mean) / f_dev, 0.0)

@@ -20,6 +20,7 @@ from apsojax.fitness import FitnessConfig
 TINY_FIT = FitnessConfig(silhouette="paper", surface_points=100, edge_points=100, coverage_points=32)
 N = 4  # particles
 STEPS = 12
+TRUNK = N * 34  # the trunk search after the hierarchy (tracker.trunk_refine; A = 0.5: 33 moves + the initial swarm)
 
 
 def _tracker(seq, method, **kw):
@@ -54,7 +55,7 @@ def test_hpso_counts_and_one_compilation_for_many_frames(example_seq, frames):
         other.step(other.init(pose0, 2, 1), obs[1])
     assert first == 1 and frame_compiles(counts) == 1
     np.testing.assert_array_equal(np.asarray(rec.result), 0)  # 61 moves allowed: no search was cut short
-    np.testing.assert_array_equal(np.asarray(rec.evaluations), STEPS * N * 61 + 1)  # 60 moves + initial swarm
+    np.testing.assert_array_equal(np.asarray(rec.evaluations), STEPS * N * 61 + TRUNK + 1)  # 60 moves + initial swarm
     assert np.all(np.asarray(rec.start_level) == 2) and np.all(np.asarray(rec.repeats) == 0)
     assert np.all(np.isfinite(np.asarray(rec.joints)))
     assert rec.joints.shape == (2, 15, 3) and rec.pose.shape == (2, 31)
@@ -91,19 +92,19 @@ def test_apso_state_machine_repeats_and_counts(example_seq, frames):
     s, rec = never.step(never.init(pose0, 2, 0), obs[1])
     np.testing.assert_array_equal(np.asarray(rec.start_level[0]), 0)
     np.testing.assert_array_equal(np.asarray(rec.repeats[0]), 2)
-    assert int(rec.evaluations[0]) == STEPS * N * ((33 + 1) + (50 + 1) + (60 + 1)) + 1
+    assert int(rec.evaluations[0]) == STEPS * N * ((33 + 1) + (50 + 1) + (60 + 1)) + TRUNK + 1
     np.testing.assert_array_equal(np.asarray(s.level[0]), 2)
     s, rec = never.step(s, obs[2])
     np.testing.assert_array_equal(np.asarray(rec.start_level[0]), 2)
     np.testing.assert_array_equal(np.asarray(rec.repeats[0]), 0)  # already at the top: no repeat
-    assert int(rec.evaluations[0]) == STEPS * N * 61 + 1
+    assert int(rec.evaluations[0]) == STEPS * N * 61 + TRUNK + 1
     # every quality is good: no repeats, the next frame starts at w0 (same compiled program: params are arrays)
     with count_compiles() as counts:
         always = Tracker(never.cameras, never.dims, never.config, params=_params(-10.0))
         s, rec = always.step(always.init(pose0, 2, 0), obs[1])
     assert frame_compiles(counts) == 0
     np.testing.assert_array_equal(np.asarray(rec.repeats[0]), 0)
-    assert int(rec.evaluations[0]) == STEPS * N * 34 + 1
+    assert int(rec.evaluations[0]) == STEPS * N * 34 + TRUNK + 1
     np.testing.assert_array_equal(np.asarray(s.level[0]), 0)
 
 
@@ -125,7 +126,7 @@ def test_apso_uses_fewer_evaluations_than_hpso_with_derived_thresholds(example_s
         q, lvl = np.asarray(rec.quality), np.asarray(s.level)
         # Fig. 2 applied to the step qualities the frame reports
         np.testing.assert_array_equal(lvl, np.where(q >= th.tau1, 0, np.where(q >= th.tau0, 1, 2)))
-    assert np.mean(ev) < STEPS * N * 61 + 1
+    assert np.mean(ev) < STEPS * N * 61 + TRUNK + 1
 
 
 def test_flat_pso_baseline(example_seq, frames):
@@ -133,7 +134,7 @@ def test_flat_pso_baseline(example_seq, frames):
     tr = _tracker(example_seq, "pso")
     assert tr.hierarchy.n_steps == 1 and tr.hierarchy.max_dofs == 31
     _, rec = tr.step(tr.init(pose0, 1, 0), obs[1])
-    assert int(rec.evaluations[0]) == 120 * 61 + 1
+    assert int(rec.evaluations[0]) == 120 * 61 + TRUNK + 1  # the trunk search: the steps' N particles
     assert np.all(np.isfinite(np.asarray(rec.pose)))
 
 
@@ -178,7 +179,7 @@ def test_a_search_cut_short_shows_in_the_record(example_seq, frames):
     from apsojax.pso import RESULTS
 
     np.testing.assert_array_equal(np.asarray(rec.result), RESULTS.max_iterations_reached)
-    assert int(rec.evaluations[0]) == STEPS * N * 21 + 1
+    assert int(rec.evaluations[0]) == (STEPS + 1) * N * 21 + 1  # the trunk search's 33 moves are cut to 20 too
 
 
 def _jump(states, dx):
@@ -220,7 +221,7 @@ def test_lost_track_is_detected_and_re_acquired_after_a_300_mm_jump(example_seq,
         assert np.any(back) and np.all(err[-1][back] < 60.0)
         # a recovery pass costs a bounded extra: one more A = 2 pass and the hypotheses
         ev = np.asarray(recs[0].evaluations)
-        np.testing.assert_array_equal(ev, 2 * (STEPS * N * 61 + 1) + 9)
+        np.testing.assert_array_equal(ev, 2 * (STEPS * N * 61 + TRUNK + 1) + 9)
         hpso.params = eqx.tree_at(lambda p: p.lost_k, hpso.params, jnp.float32(jnp.inf))
         blind, recs = run(hpso)
         assert not np.any([np.asarray(r.lost) for r in recs])
