@@ -64,7 +64,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray
 
 from . import adaptive, pso
-from .body import DOF_INDEX, N_DOF, joint_positions
+from .body import DOF_INDEX, N_DOF, SEGMENT_NAMES, joint_positions
 from .cameras import Cameras
 from .fitness import (
     FitnessConfig,
@@ -549,6 +549,16 @@ def _keypoint_start(problem: Problem, config: TrackerConfig, centre):
     return hyp, ok, jnp.where(take, hyp, centre), jnp.where(ok, 2, 0).astype(jnp.int32)
 
 
+def _trunk_segments(hier: Hierarchy) -> tuple[int, ...]:
+    """(static) The segments the hierarchy's last step that moves a trunk DOF scores: with "placed" scoring,
+    those placed by it and the steps before (Table 2: the trunk and the upper arms), with "whole" every one."""
+    last = max(k for k, st in enumerate(hier.steps) if any(DOF_INDEX[d] in TRUNK_DOFS for d in st.dofs))
+    if hier.scoring == "whole":
+        return tuple(range(len(SEGMENT_NAMES)))
+    placed = {x for st in hier.steps[: last + 1] for x in st.segments}
+    return tuple(i for i, n in enumerate(SEGMENT_NAMES) if n in placed)
+
+
 def trunk_search(
     problem: Problem, params: TrackerParams, config: TrackerConfig, pose, key: PRNGKeyArray
 ) -> tuple[Float[Array, " 31"], Int[Array, ""]]:
@@ -577,12 +587,17 @@ def trunk_search(
     if config.trunk_refine == "placed":
         # the segments the last step that moves a trunk DOF scores (Table 2, "placed": the trunk and the upper
         # arms), the image silhouette the others cover at ``pose`` left out, as a step's fitness does
-        last = jnp.max(
-            jnp.where(jnp.any(hier.dof_valid & jnp.isin(hier.dof_index, idx), axis=1), jnp.arange(hier.n_steps), 0)
-        )
-        w = hier.seg_weights[last]
-        covered = coverage(m, cams, obs, pose, w <= 0) if config.fitness.silhouette == "symmetric" else None
-        fn = lambda X, _: swarm_fitness(m, cams, obs, moved(X), w, config.fitness, covered)  # noqa: E731
+        scored = _trunk_segments(hier)
+        w = jnp.zeros(len(SEGMENT_NAMES), jnp.float32).at[jnp.asarray(scored, jnp.int32)].set(1.0)
+        if config.partial and config.fitness.sampler == "2d":
+            # every scored segment moves (the limbs move too, but are not scored): the partial evaluation of
+            # Table 2's position step, whose seg_index is the same 8 segments
+            index = jnp.asarray(scored, jnp.int32)
+            fixed = fixed_part(m, cams, obs, pose, w, index, jnp.ones(len(scored), bool), config.fitness)
+            fn = lambda X, _: partial_swarm_fitness(m, cams, obs, moved(X), fixed, config.fitness)  # noqa: E731
+        else:
+            covered = coverage(m, cams, obs, pose, w <= 0) if config.fitness.silhouette == "symmetric" else None
+            fn = lambda X, _: swarm_fitness(m, cams, obs, moved(X), w, config.fitness, covered)  # noqa: E731
     else:
         fn = lambda X, _: swarm_fitness(m, cams, obs, moved(X), None, config.fitness)  # noqa: E731
     swarm = pso.init_swarm(key, x0, box, bounds, config.n_particles, include_centre=True)

@@ -184,3 +184,34 @@ def test_trunk_search_undoes_a_coupled_trunk_drift_and_never_scores_worse(
     assert err(out)[:2].max() < 0.5 * err(drifted)[:2].max()  # pelvis and thorax
     same, _ = search(problem, params, cfg, truth, key)
     assert fit(same) <= fit(truth) + 1e-6
+
+
+def test_trunk_search_partial_evaluation_equals_the_full_one(example_tracker, example_gt_poses, example_obs):
+    """The placed trunk search's partial evaluation (only the 8 scored trunk segments per particle, the rest
+    evaluated once) gives the values of the full evaluation of those segments with the others' coverage left
+    out, for poses whose limbs were re-expressed (`keep_limbs`), so every segment moved."""
+    from apsojax.body import SEGMENT_NAMES
+    from apsojax.fitness import coverage, fixed_part, partial_swarm_fitness, swarm_fitness
+    from apsojax.keypose import keep_limbs
+    from apsojax.track import _trunk_segments
+
+    tr, obs = example_tracker, example_obs[3]
+    pose = jnp.asarray(example_gt_poses[3])
+    scored = _trunk_segments(tr.hierarchy)
+    assert {SEGMENT_NAMES[i] for i in scored} == {"pelvis", "torso", "lclavicle", "rclavicle", "neck", "head",
+                                                  "lupperarm", "rupperarm"}  # fmt: skip
+    w = jnp.zeros(len(SEGMENT_NAMES), jnp.float32).at[jnp.asarray(scored)].set(1.0)
+    rng = np.random.default_rng(0)
+    moved = []
+    for _ in range(4):
+        p = pose.at[:3].add(jnp.asarray(rng.normal(0, 40, 3), jnp.float32))
+        p = p.at[3:8].add(jnp.asarray(rng.normal(0, 0.15, 5), jnp.float32))
+        moved.append(keep_limbs(tr.body, pose, p))
+    moved = jnp.stack(moved)
+    fc = tr.config.fitness
+    fixed = fixed_part(tr.model, tr.cameras, obs, pose, w, jnp.asarray(scored), jnp.ones(len(scored), bool), fc)
+    part = np.asarray(partial_swarm_fitness(tr.model, tr.cameras, obs, moved, fixed, fc))
+    covered = coverage(tr.model, tr.cameras, obs, pose, w <= 0)
+    full = np.asarray(swarm_fitness(tr.model, tr.cameras, obs, moved, w, fc, covered))
+    np.testing.assert_allclose(part, full, atol=2e-6)
+    assert np.ptp(full) > 0.01  # the poses differ in fitness: the comparison is not of constants

@@ -151,7 +151,10 @@ def test_config_errors():
 
 
 def test_search_stays_within_bound_factor_boxes(example_seq, frames):
-    """With bound_factor b, no step moves a DOF further than b × its box (A = 2: the Table 2 half-range)."""
+    """With bound_factor b, no step moves a DOF further than b × its box (A = 2: the Table 2 half-range). The
+    DOFs checked are those only their own step moves: the trunk search after the hierarchy (trunk_refine) moves
+    the trunk's DOFs within b × its own box once more and turns the limbs' first joints (shoulders, head, hips)
+    to keep their world directions, so those get no per-step bound."""
     import equinox as eqx
 
     obs, pose0 = frames
@@ -165,9 +168,15 @@ def test_search_stays_within_bound_factor_boxes(example_seq, frames):
     half = np.zeros(31, np.float32)
     valid = np.asarray(h.dof_valid)
     half[np.asarray(h.dof_index)[valid]] = np.asarray(h.half_range)[valid]
-    moved = np.abs(np.asarray(rec.pose) - np.asarray(pose0)[None])
-    assert np.all(moved <= b * half + 1e-4)
-    assert np.any(moved > 0.6 * b * half)  # the bound is reached, not just respected by a timid swarm
+    from apsojax.body import DOF_INDEX, NODES
+    from apsojax.keypose import _LIMB_ROOTS, TRUNK_DOFS
+
+    turned = {DOF_INDEX[d] for k in _LIMB_ROOTS for d in NODES[k].dofs if d is not None}
+    own = np.array([i for i in range(31) if i not in TRUNK_DOFS and i not in turned])
+    assert len(own) >= 8  # the elbows' and knees' DOFs at least
+    moved = np.abs(np.asarray(rec.pose) - np.asarray(pose0)[None])[:, own]
+    assert np.all(moved <= b * half[own] + 1e-4)
+    assert np.any(moved > 0.6 * b * half[own])  # the bound is reached, not just respected by a timid swarm
     assert frame_compiles(counts) == 0
 
 

@@ -17,6 +17,7 @@ tracker:                      # static choices: changing one recompiles the fram
   anchor: centroid            # root position: centroid (moves with the triangulated silhouette centroid; ours) | torso (the centroid of the silhouette in the last estimate's trunk band) | none (with predict)
   recover: true               # lost-track test (whole-body fitness vs its running statistics) and one recovery pass (ours)
   keypoint_pose: true         # frames with 2D keypoints: start from the pose they triangulate to where it fits better, and try it in the recovery (ours; apsojax/keypose.py)
+  trunk_refine: placed        # after each pass: the trunk's 8 DOFs searched once more, limbs held in the world: placed (scored as the trunk steps; ours) | whole | none (Table 2 alone)
   max_iterations: 200         # static cap on PSO moves per search (ours; the schedule itself stops at 60 for A = 2)
   partial: true               # evaluate per particle only the segments a step moves (same values, ~2.5x faster; 2d sampler)
   apf_layers: 10              # apf: annealing layers per frame (ours: 10 x 732 particles = HPSO's 7320 evaluations per frame)
@@ -71,6 +72,7 @@ hpso:                         # HPSO (§5) and the flat pso baseline
   recover_scale: 2.0          # the recovery pass searches every step at A = 2 with boxes x recover_scale
   velocity_gain: 1.0          # particle 4 of every step at last + velocity_gain * last velocity, bounds widened to it (0: off; ours)
   anchor_gain: 1.0            # tracker.anchor centroid|torso: the swarm centre's root moves by anchor_gain x the centroid's shift
+  trunk_inertia: 0.5          # tracker.trunk_refine: the trunk search's starting inertia A (box: A/2 x the A = 2 box; 0.5: 33 moves; ours)
   anchor_radius: 200.0        # tracker.anchor torso: half-width (mm) of the trunk band whose silhouette samples set the centroid
 
 apf:                          # the annealed particle filter baseline (Deutscher & Reid 2000; Balan et al. 2005); arrays
