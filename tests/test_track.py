@@ -145,6 +145,8 @@ def test_config_errors():
         TrackerConfig(scoring="some")
     with pytest.raises(ValueError, match="particles"):
         TrackerConfig(n_particles=1)
+    with pytest.raises(ValueError, match="trunk_refine"):
+        TrackerConfig(trunk_refine="yes")
     with pytest.raises(ValueError, match="steps"):
         TrackerParams.create(Thresholds((1.0,), (1.1,)), 12)
     assert dataclasses.replace(TrackerConfig(), method="hpso").particles == 10
