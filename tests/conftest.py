@@ -82,17 +82,30 @@ def example_obs(example_seq, example_tracker):
     return [example_tracker.observations(example_seq, f) for f in range(example_seq.n_frames)]
 
 
-# The slowest files first (seconds measured with --durations on 2 cores), so that under pytest-xdist's
-# --dist loadfile (pyproject's addopts) the long ones start at once and the short ones fill in around them.
+# The slowest files first, so that under pytest-xdist's --dist loadfile --no-loadscope-reorder (pyproject's
+# addopts) the long ones start at once and the short ones fill in around them (longest-first: the last file
+# to start is a short one). Seconds per file: the sum of its tests' --durations, whole suite on the 2-core VM
+# at 7d16200 under load 4-7 (1963 s in all): track 756, initialise 529, resume 338, driver 329, sharding 307,
+# cli 228, notebooks 208, fitness 157, distributed 152, partial 82, lost_views 77, pso 63, apf 61, body 58,
+# keypoints 56, export 49, config 42, the others under 40.
 _SLOW_FIRST = (
-    "test_sharding.py",
-    "test_notebooks.py",
-    "test_resume.py",
-    "test_initialise.py",
-    "test_distributed.py",
     "test_track.py",
+    "test_initialise.py",
+    "test_resume.py",
     "test_driver.py",
+    "test_sharding.py",
     "test_cli.py",
+    "test_notebooks.py",
+    "test_fitness.py",
+    "test_distributed.py",
+    "test_partial.py",
+    "test_lost_views.py",
+    "test_pso.py",
+    "test_apf.py",
+    "test_body.py",
+    "test_keypoints.py",
+    "test_export.py",
+    "test_config.py",
 )
 
 

@@ -18,9 +18,11 @@ from apsojax.render import render_silhouettes, ring_cameras
 init = __import__("sys").modules["apsojax.initialise"]
 
 # (no length calibration: it is tested on its own below, and the CLI test checks the body is as tall as the hull;
-# no polish from variants: `variants` is tested on its own, and 12 more trials would compile another program)
+# no polish from variants: `variants` is tested on its own, and 12 more trials would compile another program;
+# restarts=2: every pass then searches 2 trials, the 2 hypotheses of the first, 1 kept x 2 restarts of the
+# second and of the refinement, so the search compiles one frame program, not one of 2 trials and one of 1)
 SMALL = init.InitConfig(
-    particles=12, range_scales=(1.0, 0.5), restarts=1, headings=2, leg_phases=False, keep=1, length_rounds=0,
+    particles=12, range_scales=(1.0, 0.5), restarts=2, headings=2, leg_phases=False, keep=1, length_rounds=0,
     variants=False, polish_scales=(),
 )  # fmt: skip
 

@@ -1,8 +1,10 @@
 """The example notebooks run from top to bottom (tiny configuration: APSOJAX_NB_FAST=1, 3 frames).
 
-Both notebooks execute at once, each in its own kernel: their time is almost all XLA compilation (the
-inverse kinematics of frame 0 and one frame program per method), which is single-threaded, so running them
-side by side roughly halves the wall time on a 2-core machine.
+The notebooks execute one after the other, each in its own kernel: their time is almost all XLA compilation
+(the inverse kinematics and radius calibration of frame 0, one frame program per method), and the second
+kernel reads the first one's calibration and inverse kinematics programs from the session's persistent
+compilation cache (tests/conftest.py) instead of compiling them beside it. (Run side by side they compiled
+each twice; under pytest-xdist the other worker has the second core anyway.)
 """
 
 from __future__ import annotations
@@ -39,7 +41,7 @@ def executed(tmp_path_factory):
         return nb, None, folders[name], unexecuted
 
     async def run_all():
-        return await asyncio.gather(*(run(n) for n in NAMES))
+        return [await run(n) for n in NAMES]  # in turn: the second reuses the first's compiled programs
 
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("APSOJAX_NB_FAST", "1")
