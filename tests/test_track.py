@@ -69,12 +69,13 @@ def test_vmap_over_trials_equals_separate_runs(example_seq, frames):
     """
     obs, pose0 = frames
     tr = _tracker(example_seq, "hpso")
-    batch = tr.init(pose0, n_trials=3, seed=7)
+    # 2 trials: the 2-trial program of this configuration, which the other hpso tests here compile too
+    batch = tr.init(pose0, n_trials=2, seed=7)
     _, b_rec = tr.step(batch, obs[1])
-    for i in range(3):
-        alone = jax.tree.map(lambda a: jnp.repeat(a[i : i + 1], 3, axis=0), batch)
+    for i in range(2):
+        alone = jax.tree.map(lambda a: jnp.repeat(a[i : i + 1], 2, axis=0), batch)
         _, rec = tr.step(alone, obs[1])
-        for lane in range(3):
+        for lane in range(2):
             np.testing.assert_array_equal(np.asarray(rec.pose[lane]), np.asarray(b_rec.pose[i]))
     assert not np.allclose(np.asarray(b_rec.pose[0]), np.asarray(b_rec.pose[1]))  # different keys, different runs
 
@@ -268,7 +269,7 @@ def test_torso_anchor_config_runs_and_rejects_unknown_anchors(example_seq, frame
     tr = Tracker(
         example_seq.cameras, dims, TrackerConfig(method="hpso", n_particles=6, fitness=TINY_FIT, anchor="torso")
     )
-    s = tr.init(pose0, n_trials=1, seed=0)
+    s = tr.init(pose0, n_trials=2, seed=0)  # 2 trials: the program the velocity-particle test below runs too
     for o in obs[1:3]:
         s, rec = tr.step(s, o)
     err = np.linalg.norm(np.asarray(rec.joints[0]) - np.asarray(example_seq.ground_truth[2]), axis=-1).mean()
