@@ -58,9 +58,10 @@ def runs(tmp_path_factory):
     port = str(free_port())
     env = dict(base, XLA_FLAGS="--xla_force_host_platform_device_count=1")
     py = [sys.executable, str(SCRIPT)]
-    done = run_all(
-        [(py + ["worker", str(i), port, str(out)], env) for i in range(2)] + [(py + ["reference", str(out)], env)]
-    )
+    # the reference first, then the two workers together: the workers read its frame program from the session's
+    # persistent compilation cache (tests/conftest.py) instead of all three compiling it at once
+    done = run_all([(py + ["reference", str(out)], env)])
+    done = run_all([(py + ["worker", str(i), port, str(out)], env) for i in range(2)]) + done
     for d in done:
         assert d.returncode == 0, f"{d.args[2:]} exited with {d.returncode}:\n{d.stderr[-3000:]}"
     info = [json.loads(d.stdout.strip().splitlines()[-1]) for d in done]
