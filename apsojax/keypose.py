@@ -41,30 +41,38 @@ _PELVIS, _THORAX, _LSH, _RSH, _LHIP, _RHIP = 0, 1, 3, 6, 9, 12
 TRUNK_DOFS = tuple(DOF_INDEX[n] for n in ("rx", "ry", "rz", "alpha1", "beta1", "gamma1", "beta2", "gamma2"))
 # the limbs' first joints (3 DOF each, Rx Ry Rz) that `keep_limbs` turns so the limbs keep their world directions
 _LIMB_ROOTS = tuple(NODE_INDEX[n] for n in ("lshoulder", "rshoulder", "head", "lhip", "rhip"))
+_LIMB_PARENTS = tuple(NODES[k].parent for k in _LIMB_ROOTS)
+_LIMB_DOFS = tuple(tuple(DOF_INDEX[d] for d in NODES[k].dofs) for k in _LIMB_ROOTS)  # (5, 3): Rx, Ry, Rz
 
 
 def _xyz_angles(M):
-    """(α, β, γ) with Rx(α) Ry(β) Rz(γ) = M (the limb joints' order, `apsojax.body`)."""
+    """(α, β, γ) with Rx(α) Ry(β) Rz(γ) = M for a stack of matrices (..., 3, 3)."""
     return (
-        jnp.arctan2(-M[1, 2], M[2, 2]),
-        jnp.arctan2(M[0, 2], jnp.hypot(M[0, 0], M[0, 1])),
-        jnp.arctan2(-M[0, 1], M[0, 0]),
+        jnp.arctan2(-M[..., 1, 2], M[..., 2, 2]),
+        jnp.arctan2(M[..., 0, 2], jnp.hypot(M[..., 0, 0], M[..., 0, 1])),
+        jnp.arctan2(-M[..., 0, 1], M[..., 0, 0]),
     )
 
 
-def keep_limbs(body: Body, before: Float[Array, " 31"], after: Float[Array, " 31"]) -> Float[Array, " 31"]:
+def keep_limbs(
+    body: Body, before: Float[Array, " 31"], after: Float[Array, " 31"], R_before: Float[Array, "13 3 3"] | None = None
+) -> Float[Array, " 31"]:
     """``after`` (a pose whose trunk moved from ``before``'s) with the shoulders', head's and hips' DOFs set so
     that the upper arms, head and thighs point in the world where they pointed in ``before`` (the rest of each
     limb follows); clipped to the joint limits. Without this a trunk turned by 25° swings every limb by 25°
-    and the hypothesis scores worse than the pose it corrects."""
-    R0, _ = fk(body, before)
+    and the hypothesis scores worse than the pose it corrects. ``R_before``: ``before``'s world rotations
+    (`apsojax.body.fk`), where the caller has them (the trunk search re-expresses a whole swarm from one pose).
+
+    # NOTE: the five limbs at once (one batched product, one scatter): per limb, 3 scatters of one value each
+    # made the trunk search's 33 moves cost ~130 µs per evaluation on the 2-core CPU, most of it op overhead.
+    """
+    R0 = fk(body, before)[0] if R_before is None else R_before
     R1, _ = fk(body, after)
-    out = after
-    for k in _LIMB_ROOTS:
-        L = body.rest[k].T @ R1[NODES[k].parent].T @ R0[k]
-        for name, v in zip(NODES[k].dofs, _xyz_angles(L)):
-            out = out.at[DOF_INDEX[name]].set(v.astype(out.dtype))
-    return body.clip(out)
+    k = jnp.asarray(_LIMB_ROOTS)
+    # L = rest_kᵀ R1[parent]ᵀ R0_k for the five limb roots
+    L = jnp.einsum("kji,klj,klm->kim", body.rest[k], R1[jnp.asarray(_LIMB_PARENTS)], R0[k])
+    angles = jnp.stack(_xyz_angles(L), axis=-1).astype(after.dtype)  # (5, 3)
+    return body.clip(after.at[jnp.asarray(_LIMB_DOFS)].set(angles))
 
 
 def _solve(cams: Cameras, kp: Float[Array, "C J 3"], w: Float[Array, "C J"]) -> Float[Array, "J 3"]:

@@ -64,7 +64,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray
 
 from . import adaptive, pso
-from .body import DOF_INDEX, N_DOF, SEGMENT_NAMES, joint_positions
+from .body import DOF_INDEX, N_DOF, SEGMENT_NAMES, fk, joint_positions
 from .cameras import Cameras
 from .fitness import (
     FitnessConfig,
@@ -583,7 +583,8 @@ def trunk_search(
     x0 = pose[idx]
     reach = jnp.where(box > 0, params.bound_factor * box, 0.0)
     bounds = pso.Bounds(jnp.maximum(body.lower[idx], x0 - reach), jnp.minimum(body.upper[idx], x0 + reach))
-    moved = jax.vmap(lambda x: keep_limbs(body, pose, pose.at[idx].set(x)))
+    R_pose = fk(body, pose)[0]  # once for the swarm
+    moved = jax.vmap(lambda x: keep_limbs(body, pose, pose.at[idx].set(x), R_pose))
     if config.trunk_refine == "placed":
         # the segments the last step that moves a trunk DOF scores (Table 2, "placed": the trunk and the upper
         # arms), the image silhouette the others cover at ``pose`` left out, as a step's fitness does
