@@ -42,6 +42,11 @@ steps sit on the two root positions the centroid alone points to (the last root 
 plus the running root − centroid offset), so the swarm sees the anchor as hypotheses even where it is not the
 centre.
 
+The trunk search (issue 9; `trunk_search`, ``trunk_refine``): after each pass's hierarchy the trunk's 8 DOFs are
+searched once more with the limbs held in the world (`apsojax.keypose.keep_limbs`), scored as the trunk steps
+score: the move that undoes a coupled trunk drift (pelvis pitched, torso and thighs compensating) that no
+single Table 2 step can (RESULTS §14, §16).
+
 Lost-track detection and recovery (issue 9): the whole-body fitness of the frame's estimate is compared with
 its running statistics (`adaptive.RunningStats`); more than `lost_k` deviations worse is *lost*. A lost frame is
 searched once more, inside the same program (a ``lax.while_loop`` of passes, so under vmap the extra pass
