@@ -54,7 +54,7 @@ from jaxtyping import Array, Float, PRNGKeyArray
 
 from .body import N_DOF, joint_positions
 from .fitness import swarm_fitness, view_weights
-from .hierarchy import Hierarchy
+from .hierarchy import dof_half_ranges
 from .track import FrameRecord, Problem, TrackerConfig, TrackerParams, TrackState
 
 __all__ = ["apf_frame", "annealing_weights", "systematic_resample", "dof_half_ranges"]
@@ -62,12 +62,6 @@ __all__ = ["apf_frame", "annealing_weights", "systematic_resample", "dof_half_ra
 BISECTION_STEPS = 40
 """Bisection steps on log β (over e^±12 times the inverse mean fitness gap: far beyond any survival rate)."""
 _LOG_B = 12.0
-
-
-def dof_half_ranges(hierarchy: Hierarchy) -> Float[Array, " 31"]:
-    """Each DOF's search half-range in ``hierarchy`` (mm / radians at A = 2; 0 for a DOF no step moves)."""
-    r = jnp.where(hierarchy.dof_valid, hierarchy.half_range, 0.0)
-    return jnp.zeros((N_DOF,), jnp.float32).at[hierarchy.dof_index].max(r)
 
 
 def annealing_weights(fitness: Float[Array, " N"], survival) -> tuple[Float[Array, " N"], Float[Array, ""]]:

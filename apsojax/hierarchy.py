@@ -197,6 +197,12 @@ def partial_layout(steps: tuple[Step, ...], seg_weights) -> tuple[PartialGroup, 
     return tuple(groups)
 
 
+def dof_half_ranges(hierarchy: Hierarchy) -> Float[Array, " 31"]:
+    """Each DOF's search half-range in ``hierarchy`` (mm / radians at A = 2; 0 for a DOF no step moves)."""
+    r = jnp.where(hierarchy.dof_valid, hierarchy.half_range, 0.0)
+    return jnp.zeros((N_DOF,), jnp.float32).at[hierarchy.dof_index].max(r)
+
+
 def scatter_dofs(pose: Float[Array, " 31"], h_idx, h_valid, values) -> Float[Array, " 31"]:
     """Write a step's DOF values into a pose (padded slots leave the pose unchanged)."""
     # add deltas rather than set values: padded slots repeat an index, and a duplicate scatter-set has no

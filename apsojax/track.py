@@ -81,7 +81,7 @@ from .fitness import (
     swarm_fitness,
     view_weights,
 )
-from .hierarchy import Hierarchy, flat_hierarchy, hpso_hierarchy, scatter_dofs
+from .hierarchy import Hierarchy, dof_half_ranges, flat_hierarchy, hpso_hierarchy, scatter_dofs
 from .keypose import TRUNK_DOFS, keep_limbs, keypoint_pose
 
 __all__ = [
@@ -554,10 +554,17 @@ def _keypoint_start(problem: Problem, config: TrackerConfig, centre):
     return hyp, ok, jnp.where(take, hyp, centre), jnp.where(ok, 2, 0).astype(jnp.int32)
 
 
+def _last_trunk_step(hier: Hierarchy) -> int | None:
+    """(static) The index of the hierarchy's last step that moves a trunk DOF; None where no step does (a
+    user's hierarchy may not: then there is no trunk search)."""
+    moves = [k for k, st in enumerate(hier.steps) if any(DOF_INDEX[d] in TRUNK_DOFS for d in st.dofs)]
+    return moves[-1] if moves else None
+
+
 def _trunk_segments(hier: Hierarchy) -> tuple[int, ...]:
     """(static) The segments the hierarchy's last step that moves a trunk DOF scores: with "placed" scoring,
     those placed by it and the steps before (Table 2: the trunk and the upper arms), with "whole" every one."""
-    last = max(k for k, st in enumerate(hier.steps) if any(DOF_INDEX[d] in TRUNK_DOFS for d in st.dofs))
+    last = _last_trunk_step(hier)
     if hier.scoring == "whole":
         return tuple(range(len(SEGMENT_NAMES)))
     placed = {x for st in hier.steps[: last + 1] for x in st.segments}
@@ -570,10 +577,11 @@ def trunk_search(
     """The trunk searched once more with the limbs held in the world (issue 9; not in the paper): one PSO over
     the 8 trunk DOFs (root position and orientation, torso: `apsojax.keypose.TRUNK_DOFS`) whose particles are
     ``pose`` with those DOFs replaced and the upper arms, head and thighs turned back to the world directions
-    they have in ``pose`` (`apsojax.keypose.keep_limbs`), scored by the whole-body fitness. Its box is the
-    hierarchy's A = 2 box of each DOF × ``trunk_inertia`` / 2, its starting inertia ``trunk_inertia``; particle 0
-    is ``pose``, so the result is never worse by its fitness; the swarm has ``n_particles`` (the steps' size,
-    also under the flat baseline). Returns the pose and the evaluations."""
+    they have in ``pose`` (`apsojax.keypose.keep_limbs`), scored on the segments the hierarchy's trunk steps
+    score (``trunk_refine="placed"``, partially evaluated where the steps are) or on the whole body
+    (``"whole"``). Its box is the hierarchy's A = 2 box of each DOF × ``trunk_inertia`` / 2, its starting
+    inertia ``trunk_inertia``; particle 0 is ``pose``, so the result is never worse by that fitness; the swarm
+    has ``n_particles`` (the steps' size, also under the flat baseline). Returns the pose and the evaluations."""
     # NOTE (RESULTS §14, §16): Table 2 moves the root position, its orientation and the torso one step at a
     # time, each scored with the limbs as they are. Where the trunk drifts (a pelvis pitched 40° forward with
     # the torso and both thighs compensating, the root slid 110 mm: kick_left) every single step prefers to
@@ -582,7 +590,7 @@ def trunk_search(
     m, cams, obs, hier = problem.model, problem.cameras, problem.observations, problem.hierarchy
     body = m.body
     idx = jnp.asarray(TRUNK_DOFS, jnp.int32)
-    half = jnp.zeros(N_DOF, jnp.float32).at[hier.dof_index].max(jnp.where(hier.dof_valid, hier.half_range, 0.0))
+    half = dof_half_ranges(hier)
     A = params.trunk_inertia
     box = half[idx] * params.range_scale * (A / 2.0)
     x0 = pose[idx]
@@ -734,8 +742,7 @@ def track_frame(
     f_dev = jnp.maximum(jnp.maximum(mem.fitness.dev, params.stats.floor), params.lost_floor * jnp.abs(mem.fitness.mean))
     kp_hyp, kp_ok, start0, kp_evals = _keypoint_start(problem, config, centre)
     use_kp = config.keypoint_pose and obs.keypoints is not None  # static: off, the program is the one before
-    # static: the trunk search where the hierarchy searches a trunk DOF at all (a user's hierarchy may not)
-    trunk_on = config.trunk_refine != "none" and any(DOF_INDEX[d] in TRUNK_DOFS for st in hier.steps for d in st.dofs)
+    trunk_on = config.trunk_refine != "none" and _last_trunk_step(hier) is not None  # static
 
     def one_pass(c: _Pass) -> _Pass:
         first = c.i == 0
