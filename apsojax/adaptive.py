@@ -62,9 +62,10 @@ def next_level(quality: Float[Array, "..."], tau0, tau1) -> Int[Array, "..."]:
     return jnp.where(quality >= tau1, 0, jnp.where(quality >= tau0, 1, 2)).astype(jnp.int32)
 
 
-def should_repeat(quality, tau1, level) -> Bool[Array, "..."]:
-    """§6.1: search the step again, one level up, if the estimate is not good and the top level is unused."""
-    return (quality < tau1) & (level < TOP_LEVEL)
+def should_repeat(quality, tau1, level, top=TOP_LEVEL) -> Bool[Array, "..."]:
+    """§6.1: search the step again, one level up, if the estimate is not good and the top level (``top``: §6.1's
+    w2, or the tracker's escape level above it) is unused."""
+    return (quality < tau1) & (level < top)
 
 
 class ThresholdError(ValueError):
@@ -219,34 +220,42 @@ def search_with_repeats(
     tau1: Float[Array, ""],
     key: PRNGKeyArray,
     quality: Callable[[Array], Array] = lambda f: 2.0 - f,
+    top=TOP_LEVEL,
 ) -> tuple[Search, Int[Array, ""]]:
     """§6.1, Fig. 2: one step's search at inertia ``level``, repeated one level up while the estimate's quality
     is below τ1 and the top level is unused. Returns the best search (evaluations summed over every repeat,
     the worst result code kept) and the number of repeats.
 
     ``search(level, centre, key)`` runs one search; ``quality`` maps a fitness to the quality the thresholds
-    are on (default: §4.3's 2 − fitness). Pure ``lax`` control flow: jit, vmap and scan it.
+    are on (default: §4.3's 2 − fitness); ``top``: the highest level a repeat may reach (§6.1: w2's level 2;
+    the tracker's escape search is a level 3, see `apsojax.track`). Pure ``lax`` control flow: jit, vmap, scan it.
 
     # NOTE: the paper does not say where a repeat starts; it restarts around the best estimate so far (the
     # search region grows with the inertia), and the best over all repeats is kept.
     """
-    first = search(level, centre, jax.random.fold_in(key, 0))
+    # NOTE (compile time): the first search is the loop's first trip, so `search` (a whole PSO with its fitness)
+    # is traced once, not twice; the trips are the same searches as "search, then repeat while not good".
+    level = jnp.asarray(level, jnp.int32)
+    none = Search(jnp.asarray(centre), jnp.asarray(jnp.inf, jnp.float32), jnp.int32(0), jnp.int32(0))
 
     def cond(c: _Repeats):
-        return should_repeat(quality(c.best.f), tau1, c.level)
+        return (c.repeats < 0) | should_repeat(quality(c.best.f), tau1, c.level, top)
 
     def body(c: _Repeats):
-        new = search(c.level + 1, c.best.x, jax.random.fold_in(key, c.repeats + 1))
-        better = new.f < c.best.f
+        started = c.repeats >= 0
+        lv = jnp.where(started, c.level + 1, c.level)
+        new = search(lv, jnp.where(started, c.best.x, centre), jax.random.fold_in(key, c.repeats + 1))
+        better = ~started | (new.f < c.best.f)
         best = Search(
             jnp.where(better, new.x, c.best.x),
-            jnp.where(better, new.f, c.best.f),
+            jnp.where(better, new.f, c.best.f).astype(c.best.f.dtype),
             c.best.evaluations + new.evaluations,
             jnp.maximum(c.best.result, new.result),
         )
-        return _Repeats(best, c.level + 1, c.repeats + 1)
+        return _Repeats(best, lv, c.repeats + 1)
 
-    out = jax.lax.while_loop(cond, body, _Repeats(first, jnp.asarray(level, jnp.int32), jnp.int32(0)))
+    # repeats = -1: the first search has not run yet (its key is fold_in(key, 0), a repeat r's fold_in(key, r))
+    out = jax.lax.while_loop(cond, body, _Repeats(none, level, jnp.int32(-1)))
     return out.best, out.repeats
 
 

@@ -118,6 +118,7 @@ class APSOSettings:
     online_floor: float = _setting(_ONLINE["floor"], gt=0)
     online_prior: float = _setting(_ONLINE["prior"], gt=0)
     online_clip: float = _setting(_ONLINE["clip"], gt=0)
+    escape_scale: float = _setting(_CREATE["escape_scale"], ge=0)
 
     def stats(self) -> adaptive.OnlineParams:
         return adaptive.OnlineParams.create(
@@ -394,6 +395,7 @@ class RunConfig:
             anchor_gain=self.hpso.anchor_gain,
             anchor_radius=self.hpso.anchor_radius,
             trunk_inertia=self.hpso.trunk_inertia,
+            escape_scale=self.apso.escape_scale,
         )
 
     def tracker(self, seq, *, frame: int = 0, pose=None, dims=None, hierarchy=None):

@@ -423,6 +423,8 @@ class Tracker:
             ],
         )
         mesh = trial_mesh(chunks, devices)
+        if mesh is not None:  # placed as the program returns it (chunks over the devices): one compilation
+            states = jax.device_put(states, jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(TRIAL_AXIS)))
         per_chunk: list[list] = [[] for _ in range(chunks)]
         seconds, cache = [], {}
         for i in tqdm(

@@ -244,8 +244,9 @@ def _move(state: SwarmState, params: PSOParams, lower: Array, upper: Array, max_
     return x, v
 
 
-def _fold(state: SwarmState, x: Array, v: Array, f: Array, moved: bool) -> tuple[SwarmState, Array, Array]:
-    """Fold a freshly evaluated swarm into the bests; strict `<` keeps the old best on ties."""
+def _fold(state: SwarmState, x: Array, v: Array, f: Array, moved) -> tuple[SwarmState, Array, Array]:
+    """Fold a freshly evaluated swarm into the bests; strict `<` keeps the old best on ties. ``moved`` (a bool,
+    or a traced one): the swarm was moved, so the move count rises."""
     improved = f < state.pbest_f
     best = jnp.argmin(f)
     gbest_improved = f[best] < state.gbest_f
@@ -256,7 +257,7 @@ def _fold(state: SwarmState, x: Array, v: Array, f: Array, moved: bool) -> tuple
         pbest_f=jnp.where(improved, f, state.pbest_f),
         gbest_x=jnp.where(gbest_improved, x[best], state.gbest_x),
         gbest_f=jnp.where(gbest_improved, f[best], state.gbest_f),
-        iteration=state.iteration + (1 if moved else 0),
+        iteration=state.iteration + jnp.asarray(moved, jnp.int32),
         n_evaluations=state.n_evaluations + x.shape[0],
         key=state.key,
     )
@@ -312,15 +313,28 @@ class PSO(eqx.Module):
 def minimise(fn: FitnessFn, solver: PSO, swarm: Swarm, bounds: Bounds, *, args: PyTree = None) -> PSOSolution:
     """Minimise `fn` with `solver` from the initial `swarm` (see `init_swarm`) within `bounds`.
 
-    The one driver loop: `solver.init`, then `solver.step` until `solver.terminate`. Not jitted itself; wrap
+    The one driver loop: `solver.init`'s evaluation, then `solver.step` until `solver.terminate`. Not jitted; wrap
     the call in `jax.jit`/`eqx.filter_jit`, or vmap it. NaN fitness counts as +inf.
     """
     # NOTE: the schedule's length is computed once here, not in every trip's condition (a log and a ceil per
     # move); `solver.terminate` gives the same answer and the result code at the end.
+    # NOTE (compile time): the initial evaluation is the loop's first trip (the move it computes is discarded),
+    # so `fn` is traced once per search, not twice (`solver.init`, then `solver.step` in the loop): the
+    # tracker's frame program holds a dozen searches, and each copy of the fitness is seconds of XLA
+    # compilation. The same operations on the same values as `init` then `step`s (tests/test_pso.py).
     p = solver.params
     n_moves = jnp.minimum(n_iterations(p.inertia_start, p.delta_alpha, p.inertia_stop), solver.max_iterations)
-    state = solver.init(fn, swarm, args, bounds)
-    state = jax.lax.while_loop(lambda s: s.iteration < n_moves, lambda s: solver.step(fn, s, args, bounds), state)
+    lower, upper = jnp.asarray(bounds.lower), jnp.asarray(bounds.upper)
+    s0 = _unevaluated(swarm)
+    s0 = eqx.tree_at(lambda t: t.x, s0, jnp.clip(s0.x, lower, upper))  # as `init` evaluates it
+
+    def trip(c):
+        s, started = c
+        x, v = _move(s, p, lower, upper, solver.max_iterations)
+        x, v = jnp.where(started, x, s.x), jnp.where(started, v, s.v)
+        return _fold(s, x, v, _evaluate(fn, x, args), moved=started)[0], jnp.bool_(True)
+
+    state, _ = jax.lax.while_loop(lambda c: ~c[1] | (c[0].iteration < n_moves), trip, (s0, jnp.bool_(False)))
     _, result = solver.terminate(fn, state, args, bounds)
     return PSOSolution(state.gbest_x, state.gbest_f, result, state.iteration, state.n_evaluations, state)
 

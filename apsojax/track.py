@@ -208,6 +208,7 @@ class TrackerParams(eqx.Module):
     anchor_gain: Float[Array, ""]  # anchor: the centre's root moves by this × the centroid's shift
     anchor_radius: Float[Array, ""]  # anchor="torso": the trunk band's half-width (mm)
     trunk_inertia: Float[Array, ""]  # trunk_refine: the trunk search's starting inertia A (its box: A/2 × Table 2's)
+    escape_scale: Float[Array, ""]  # APSO: > 1: the escape search (a level 3 after w2) with the A = 2 box × this
 
     @classmethod
     def create(
@@ -235,6 +236,7 @@ class TrackerParams(eqx.Module):
         anchor_gain: float = 1.0,
         anchor_radius: float = 200.0,
         trunk_inertia: float = 0.5,
+        escape_scale: float = 0.0,
     ) -> "TrackerParams":
         """Without ``thresholds`` (HPSO, PSO) τ0 = τ1 = −inf: a step never repeats. ``rule`` (APSO): ``"fixed"``
         uses ``thresholds`` (§6.2), ``"online"`` the running statistics; default: fixed when ``thresholds``
@@ -275,6 +277,7 @@ class TrackerParams(eqx.Module):
             anchor_gain=f(anchor_gain),
             anchor_radius=f(anchor_radius),
             trunk_inertia=f(trunk_inertia),
+            escape_scale=f(escape_scale),
         )
 
 
@@ -672,8 +675,10 @@ def track_frame(
             floor = jnp.where(xs.dof_valid, jnp.minimum(grow[xs.dof_index], params.box_cap * full), 0.0)
 
             def search(level, x_centre, key) -> adaptive.Search:
-                A = params.levels[level] if adaptive_mode else params.hpso_inertia
-                box = jnp.maximum(full * (A / 2.0), floor)
+                # level 3 (APSO's escape search): w2 with the A = 2 box × escape_scale
+                A = params.levels[jnp.minimum(level, adaptive.TOP_LEVEL)] if adaptive_mode else params.hpso_inertia
+                wide = jnp.where(level > adaptive.TOP_LEVEL, params.escape_scale, 1.0)
+                box = jnp.maximum(full * (A / 2.0) * wide, floor)
                 # the search bounds: the joint limits, narrowed to `bound_factor` boxes around the centre
                 reach = jnp.where(box > 0, params.bound_factor * box, 0.0)  # (inf × a pinned 0 would be NaN)
                 bounds = pso.Bounds(jnp.maximum(lower, x_centre - reach), jnp.minimum(upper, x_centre + reach))
@@ -700,7 +705,8 @@ def track_frame(
             start = jnp.where(xs.dof_valid, pose[xs.dof_index], 0.0)
             key = jax.random.fold_in(k_frame, xs.step)
             if adaptive_mode:
-                best, repeats = adaptive.search_with_repeats(search, start, xs.level, xs.tau1, key)
+                top = jnp.where(params.escape_scale > 1.0, adaptive.TOP_LEVEL + 1, adaptive.TOP_LEVEL)
+                best, repeats = adaptive.search_with_repeats(search, start, xs.level, xs.tau1, key, top=top)
                 next_level = adaptive.next_level(2.0 - best.f, xs.tau0, xs.tau1)
             else:
                 best, repeats = search(xs.level, start, jax.random.fold_in(key, 0)), jnp.int32(0)

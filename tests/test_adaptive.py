@@ -74,10 +74,10 @@ def _toy_search(fitness_by_level, results=(0, 0, 0)):
     return search
 
 
-def _repeat(fitness_by_level, level0=0, results=(0, 0, 0)):
+def _repeat(fitness_by_level, level0=0, results=(0, 0, 0), top=adaptive.TOP_LEVEL):
     run = jax.jit(
         lambda lv: adaptive.search_with_repeats(
-            _toy_search(fitness_by_level, results), jnp.zeros(2), lv, jnp.float32(TAU1), jax.random.key(0)
+            _toy_search(fitness_by_level, results), jnp.zeros(2), lv, jnp.float32(TAU1), jax.random.key(0), top=top
         )
     )
     best, repeats = run(jnp.int32(level0))
@@ -103,6 +103,21 @@ def test_repeat_loop_ends_at_good_estimate_or_top_level():
     assert rep == 0 and int(best.evaluations) == 30
     _, rep = _repeat(q(1.3, 1.3, 1.3), level0=1)
     assert rep == 1
+
+
+def test_escape_level_runs_only_when_w2_is_still_not_good():
+    """The tracker's escape search (a level 3 above §6.1's w2, `top=3`): reached only after a w2 search below τ1,
+    never from a good estimate; `top` may be an array (the tracker gates it on a parameter)."""
+    q = lambda *qs: [2.0 - x for x in qs]  # noqa: E731
+    best, rep = _repeat(q(0.0, 0.0, 0.5, 1.0), results=(0, 0, 0, 0), top=jnp.int32(3))
+    assert rep == 3 and int(best.evaluations) == 10 + 20 + 30 + 40
+    np.testing.assert_allclose(best.f, 2.0 - 1.0)
+    best, rep = _repeat(q(0.0, 0.0, 1.6, 1.9), results=(0, 0, 0, 0), top=jnp.int32(3))  # w2 was good: no escape
+    assert rep == 2 and int(best.evaluations) == 60
+    best, rep = _repeat(q(2.0, 0.0, 0.0, 0.0), results=(0, 0, 0, 0), top=jnp.int32(3))
+    assert rep == 0
+    best, rep = _repeat(q(0.0, 0.0, 0.5, 1.0), results=(0, 0, 0, 0), top=jnp.int32(2))  # escape off
+    assert rep == 2 and int(best.evaluations) == 60
 
 
 def test_repeat_loop_keeps_the_worst_result_code_and_vmaps():

@@ -32,6 +32,9 @@ def test_sharded_chunks_equal_each_chunk_run_alone(report):
     assert report["chunk_frames"] == report["alone_frames"] == [1, 3, 5, 6, 8]
     assert report["chunks_pose_maxdiff"] == 0.0
     assert report["chunks_error_mm"] < 60.0  # a tiny swarm, but it tracks
+    # the chunks' states are placed on the mesh as the program returns them: frame 2 does not compile again
+    # (it did, 20-40 s in this test, until session 9)
+    assert report["chunk_compilations"] == 1
 
 
 def test_trial_mesh_uses_the_largest_dividing_device_count():

@@ -56,6 +56,7 @@ apso:                         # the adaptive scheme (§6)
   online_floor: 0.002         # least d (quality units); also the lost-track test's
   online_prior: 0.01          # d after the first frame
   online_clip: 3.0            # a new value enters the statistics clipped to mean +- online_clip * d (robust update)
+  escape_scale: 0.0           # > 1: a step still below tau1 after its w2 search is searched once more with its A = 2 box x escape_scale (ours; 0: off)
 
 hpso:                         # HPSO (§5) and the flat pso baseline
   inertia: 2.0                # starting inertia A (paper: 2, i.e. 60 moves per step, the swarm visits the whole range)

@@ -6,6 +6,7 @@ operations run and the results must agree exactly.
 """
 
 import json
+import logging
 
 import jax
 import numpy as np
@@ -37,7 +38,19 @@ out["trials_pose_maxdiff"] = float(np.max(np.abs(sharded.poses - single.poses)))
 out["trials_evals_equal"] = bool(np.array_equal(sharded.evaluations, single.evaluations))
 
 # 4 chunks of frames 0..8 sharded over 4 devices vs each chunk run on its own from its first frame
+class _Compiles(logging.Handler):  # counts the frame program's XLA compilations (jax_log_compiles)
+    n = 0
+
+    def emit(self, record):
+        self.n += "Finished XLA compilation of jit(_frame_sharded)" in record.getMessage()
+
+
+compiles = _Compiles()
+logging.getLogger("jax").addHandler(compiles)
+jax.config.update("jax_log_compiles", True)
 chunked = tr.run_chunks(seq, 4, trials=1, seed=5, stop=9, progress=False)
+jax.config.update("jax_log_compiles", False)
+out["chunk_compilations"] = compiles.n
 bounds = np.linspace(0, 9, 5).round().astype(int)
 alone = [
     tr.run(
