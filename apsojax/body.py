@@ -555,12 +555,16 @@ def _local_rotations_all(pose: Float[Array, " 31"]) -> Float[Array, "13 3 3"]:
 
 
 def _mm(A, B):
-    """Batched 3×3 products ``A @ B`` (or matrix-vector when ``B`` is a stack of vectors), as elementwise
-    multiply-adds: XLA fuses them, and nested vmaps of a batched ``dot_general`` trip an XLA CPU verifier bug
-    (seen with jax 0.10.2: "Expected instruction to have shape f32[5,2,4,3,3], actual f32[4,5,2,3,3]")."""
+    """Batched 3×3 products ``A @ B`` (or matrix-vector when ``B`` is a stack of vectors), as a broadcast
+    multiply and a sum: XLA fuses them, and nested vmaps of a batched ``dot_general`` trip an XLA CPU verifier bug
+    (seen with jax 0.10.2: "Expected instruction to have shape f32[5,2,4,3,3], actual f32[4,5,2,3,3]").
+
+    # NOTE (session 9): was three products and two sums per call, written out (~45 ops each, 4,566 of the APSO
+    # frame program's 19,276 traced operations); one multiply and one reduction compile the frame ~4 s faster
+    # (26 -> 22 s) at the same frame time (measured: /tmp-style A/B, experiments/RESULTS.md §18)."""
     if B.ndim == A.ndim - 1:
-        return sum(A[..., :, j] * B[..., None, j] for j in range(3))
-    return sum(A[..., :, j, None] * B[..., None, j, :] for j in range(3))
+        return jnp.sum(A * B[..., None, :], axis=-1)
+    return jnp.sum(A[..., :, :, None] * B[..., None, :, :], axis=-2)
 
 
 def fk(body: Body, pose: Float[Array, " 31"]) -> tuple[Float[Array, "13 3 3"], Float[Array, "13 3"]]:

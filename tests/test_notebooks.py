@@ -46,6 +46,8 @@ def executed(tmp_path_factory):
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("APSOJAX_NB_FAST", "1")
         mp.setenv("APSOJAX_NB_FRAMES", "3")
+        # one trial: 01's APSO program is then 00's (same configuration and batch), read from the cache
+        mp.setenv("APSOJAX_NB_TRIALS", "1")
         results = asyncio.run(run_all())
     return dict(zip(NAMES, results))
 
