@@ -561,7 +561,7 @@ def _mm(A, B):
 
     # NOTE (session 9): was three products and two sums per call, written out (~45 ops each, 4,566 of the APSO
     # frame program's 19,276 traced operations); one multiply and one reduction compile the frame ~4 s faster
-    # (26 -> 22 s) at the same frame time (measured: /tmp-style A/B, experiments/RESULTS.md §18)."""
+    # (26 -> 22 s) at the same frame time (experiments/RESULTS.md §18)."""
     if B.ndim == A.ndim - 1:
         return jnp.sum(A * B[..., None, :], axis=-1)
     return jnp.sum(A[..., :, :, None] * B[..., None, :, :], axis=-2)
