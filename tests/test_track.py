@@ -5,6 +5,7 @@ Tiny swarms and point counts keep it fast; the schedule (60 / 50 / 33 moves) is 
 
 import dataclasses
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -107,6 +108,16 @@ def test_apso_state_machine_repeats_and_counts(example_seq, frames):
     np.testing.assert_array_equal(np.asarray(rec.repeats[0]), 0)
     assert int(rec.evaluations[0]) == STEPS * N * 34 + TRUNK + 1
     np.testing.assert_array_equal(np.asarray(s.level[0]), 0)
+    # the escape search (apso.escape_scale > 1): a step still not good after w2 is searched once more, at w2
+    # with a wider box (60 moves); the same program (an array parameter), and the next frame still at w2
+    with count_compiles() as counts:
+        escape = Tracker(never.cameras, never.dims, never.config, params=_params(10.0))
+        escape.params = eqx.tree_at(lambda p: p.escape_scale, escape.params, jnp.float32(3.0))
+        s, rec = escape.step(escape.init(pose0, 2, 0), obs[1])
+    assert frame_compiles(counts) == 0
+    np.testing.assert_array_equal(np.asarray(rec.repeats[0]), 3)
+    assert int(rec.evaluations[0]) == STEPS * N * ((33 + 1) + (50 + 1) + 2 * (60 + 1)) + TRUNK + 1
+    np.testing.assert_array_equal(np.asarray(s.level[0]), 2)
 
 
 def test_apso_uses_fewer_evaluations_than_hpso_with_derived_thresholds(example_seq, frames, example_gt_poses):

@@ -37,6 +37,7 @@ single = tr.run(seq, trials=4, seed=3, stop=3, progress=False, batch=False)
 out["trials_pose_maxdiff"] = float(np.max(np.abs(sharded.poses - single.poses)))
 out["trials_evals_equal"] = bool(np.array_equal(sharded.evaluations, single.evaluations))
 
+
 # 4 chunks of frames 0..8 sharded over 4 devices vs each chunk run on its own from its first frame
 class _Compiles(logging.Handler):  # counts the frame program's XLA compilations (jax_log_compiles)
     n = 0
