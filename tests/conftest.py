@@ -20,14 +20,6 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 
-# The suite's time is mostly XLA compiling frame programs (~15-25 s each on 2 cores), which the tests then run
-# for a few frames. They are compiled at XLA's lowest optimisation level (jax_disable_most_optimizations: the
-# backend at level 0, no expensive LLVM passes): measured on the example's APSO frame program, 27 -> 15 s to
-# compile, 3x slower to run (RESULTS §18). The tests check results and counts, not speed, and compare runs
-# compiled alike. Subprocesses inherit it. `JAX_DISABLE_MOST_OPTIMIZATIONS=0 python -m pytest` runs the suite as
-# users' programs are compiled; tests/test_driver.py::test_the_default_tracker_at_full_xla_optimisation always does.
-os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
-
 import jax  # noqa: E402
 import pytest  # noqa: E402
 

@@ -197,31 +197,3 @@ def test_prefetched_observations_keep_order_and_surface_errors(example_seq, exam
     assert seen == [1, 2] and asked[:3] == [1, 2, 3] and 4 not in seen
     alone = tr.run(example_seq, trials=1, stop=3, progress=False, prefetch=0)  # in series: the same frames
     assert alone.frames.tolist() == [1, 2]
-
-
-_FULL_OPT = """
-import json, numpy as np, apsojax
-from apsojax import Tracker, TrackerConfig
-seq = apsojax.load_sequence(apsojax.EXAMPLE)
-tr = Tracker.for_sequence(seq, TrackerConfig())
-res = tr.run(seq, trials=1, stop=4, progress=False)
-print(json.dumps({"error_mm": res.errors(np.asarray(seq.ground_truth)[res.frames]).tolist(),
-                  "finite": bool(np.all(np.isfinite(res.poses)))}))
-"""
-
-
-def test_the_default_tracker_at_full_xla_optimisation():
-    """The suite compiles at XLA's lowest optimisation level (tests/conftest.py); users' programs are compiled
-    at the full level. The default tracker (APSO, 10 particles, the calibrated example) compiled as users get it
-    tracks the example's first frames: an optimisation-only XLA fault (such as the CPU verifier error noted in
-    `apsojax.body._mm`) fails here."""
-    import json
-    import os
-    import subprocess
-    import sys
-
-    env = dict(os.environ, JAX_DISABLE_MOST_OPTIMIZATIONS="0")
-    run = subprocess.run([sys.executable, "-c", _FULL_OPT], env=env, capture_output=True, text=True, timeout=600)
-    assert run.returncode == 0, run.stderr[-3000:]
-    out = json.loads(run.stdout.strip().splitlines()[-1])
-    assert out["finite"] and np.max(out["error_mm"]) < 40.0, out  # the example tracks at ~20 mm (RESULTS §1)
