@@ -157,19 +157,16 @@ class OnlineParams(eqx.Module):
     floor: Float[Array, ""]  # least deviation (quality units)
     prior: Float[Array, ""]  # deviation before any frame has been seen
     clip: Float[Array, ""]  # a new value enters the statistics clipped to mean ± clip × deviation
-    fall: Float[Array, ""]  # quality statistics: a value below τ1 enters with weight rate × fall (1: as any)
 
     @classmethod
-    def create(cls, rate=0.2, k1=4.0, k0=6.0, floor=0.002, prior=0.01, clip=3.0, fall=1.0) -> "OnlineParams":
+    def create(cls, rate=0.2, k1=4.0, k0=6.0, floor=0.002, prior=0.01, clip=3.0) -> "OnlineParams":
         if not (0 < rate <= 1 and 0 <= k1 <= k0 and floor > 0 and prior > 0 and clip > 0):
             raise ValueError(
                 f"online rule: need 0 < rate <= 1, 0 <= k1 <= k0, floor, prior and clip > 0; got rate={rate}, "
                 f"k1={k1}, k0={k0}, floor={floor}, prior={prior}, clip={clip}"
             )
-        if not 0 <= fall <= 1:
-            raise ValueError(f"online rule: need 0 <= fall <= 1, got {fall}")
         f = jnp.float32
-        return cls(f(rate), f(k1), f(k0), f(floor), f(prior), f(clip), f(fall))
+        return cls(f(rate), f(k1), f(k0), f(floor), f(prior), f(clip))
 
 
 class RunningStats(NamedTuple):
@@ -179,16 +176,13 @@ class RunningStats(NamedTuple):
     dev: Float[Array, "..."]
 
 
-def running_update(stats: RunningStats, x, seen, p: OnlineParams, quality: bool = False) -> RunningStats:
+def running_update(stats: RunningStats, x, seen, p: OnlineParams) -> RunningStats:
     """Fold one frame's values ``x`` in; ``seen`` False (no frame yet) seeds the mean with ``x`` and the deviation
-    with the prior (the statistics before are unused). With ``quality`` (a step's qualities, bigger is better),
-    a value below τ1 enters with weight ``rate × fall``: a slow fall (a limb drifting out) keeps being seen as
-    one instead of becoming the run's new normal."""
+    with the prior (the statistics before are unused)."""
     d = jnp.maximum(stats.dev, p.floor)
     xc = jnp.clip(x, stats.mean - p.clip * d, stats.mean + p.clip * d)
-    rate = jnp.where(x < stats.mean - p.k1 * d, p.rate * p.fall, p.rate) if quality else p.rate
-    mean = stats.mean + rate * (xc - stats.mean)
-    dev = stats.dev + rate * (jnp.abs(xc - stats.mean) - stats.dev)
+    mean = stats.mean + p.rate * (xc - stats.mean)
+    dev = stats.dev + p.rate * (jnp.abs(xc - stats.mean) - stats.dev)
     x = jnp.asarray(x, jnp.float32)
     return RunningStats(jnp.where(seen, mean, x), jnp.where(seen, dev, p.prior))
 

@@ -118,18 +118,11 @@ class APSOSettings:
     online_floor: float = _setting(_ONLINE["floor"], gt=0)
     online_prior: float = _setting(_ONLINE["prior"], gt=0)
     online_clip: float = _setting(_ONLINE["clip"], gt=0)
-    online_fall: float = _setting(_ONLINE["fall"], ge=0, le=1)
     escape_scale: float = _setting(_CREATE["escape_scale"], ge=0)
 
     def stats(self) -> adaptive.OnlineParams:
         return adaptive.OnlineParams.create(
-            self.online_rate,
-            self.online_k1,
-            self.online_k0,
-            self.online_floor,
-            self.online_prior,
-            self.online_clip,
-            self.online_fall,
+            self.online_rate, self.online_k1, self.online_k0, self.online_floor, self.online_prior, self.online_clip
         )
 
 
@@ -155,7 +148,6 @@ class HPSOSettings:
     anchor_gain: float = _setting(_CREATE["anchor_gain"], ge=0, le=1)
     anchor_radius: float = _setting(_CREATE["anchor_radius"], gt=0)
     trunk_inertia: float = _setting(_CREATE["trunk_inertia"], gt=0, le=2)
-    scout_scale: float = _setting(_CREATE["scout_scale"], ge=0, le=20)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -404,7 +396,6 @@ class RunConfig:
             anchor_radius=self.hpso.anchor_radius,
             trunk_inertia=self.hpso.trunk_inertia,
             escape_scale=self.apso.escape_scale,
-            scout_scale=self.hpso.scout_scale,
         )
 
     def tracker(self, seq, *, frame: int = 0, pose=None, dims=None, hierarchy=None):

@@ -209,7 +209,6 @@ class TrackerParams(eqx.Module):
     anchor_radius: Float[Array, ""]  # anchor="torso": the trunk band's half-width (mm)
     trunk_inertia: Float[Array, ""]  # trunk_refine: the trunk search's starting inertia A (its box: A/2 × Table 2's)
     escape_scale: Float[Array, ""]  # APSO: > 1: the escape search (a level 3 after w2) with the A = 2 box × this
-    scout_scale: Float[Array, ""]  # particles 5, 6 (swarms of 8 or more) this many boxes out (0: off)
 
     @classmethod
     def create(
@@ -238,7 +237,6 @@ class TrackerParams(eqx.Module):
         anchor_radius: float = 200.0,
         trunk_inertia: float = 0.5,
         escape_scale: float = 0.0,
-        scout_scale: float = 0.0,
     ) -> "TrackerParams":
         """Without ``thresholds`` (HPSO, PSO) τ0 = τ1 = −inf: a step never repeats. ``rule`` (APSO): ``"fixed"``
         uses ``thresholds`` (§6.2), ``"online"`` the running statistics; default: fixed when ``thresholds``
@@ -280,7 +278,6 @@ class TrackerParams(eqx.Module):
             anchor_radius=f(anchor_radius),
             trunk_inertia=f(trunk_inertia),
             escape_scale=f(escape_scale),
-            scout_scale=f(scout_scale),
         )
 
 
@@ -534,20 +531,6 @@ def _velocity_particle(moved, dof_index, dof_valid, bounds: pso.Bounds, on) -> t
     return hyp, pso.Bounds(lower, upper)
 
 
-def _scouts(key, centre, box, lower, upper, bounds: pso.Bounds, params) -> tuple[Float[Array, "2 D"], pso.Bounds]:
-    """Two particles ``scout_scale`` boxes from the centre in random directions of the step's DOFs (within the
-    joint limits), and the bounds widened to contain them: a limb that left its box in one frame (a kick's
-    leg moves up to 6 A = 2 boxes, RESULTS §14) can be found, at no extra evaluation."""
-    free = box > 0
-    u = jnp.where(free, jax.random.normal(key, (2, box.shape[0])), 0.0)
-    u = u / jnp.maximum(jnp.linalg.norm(u, axis=1, keepdims=True), 1e-12)
-    far = jnp.clip(centre + params.scout_scale * box * u, lower, upper)
-    on = free & (params.scout_scale > 0)
-    lo = jnp.where(on, jnp.minimum(bounds.lower, far.min(0)), bounds.lower)
-    hi = jnp.where(on, jnp.maximum(bounds.upper, far.max(0)), bounds.upper)
-    return jnp.clip(far, lo, hi), pso.Bounds(lo, hi)
-
-
 def _anchor_hypotheses(state: TrackState, centroid, centroid_ok) -> tuple[Float[Array, "2 3"], Bool[Array, ""]]:
     """The root positions the visual evidence alone points to: the last root moved by the silhouette centroid's
     shift, and the centroid plus the running root − centroid offset; and whether they exist (both frames had a
@@ -673,7 +656,6 @@ def track_frame(
     guard = config.predict != "none" or config.anchor != "none"  # particle 1 on the last estimate
     roots, roots_ok = _anchor_hypotheses(state, centroid, centroid_ok)
     velocity_particle = config.particles >= 6  # particle 4 on the constant-velocity hypothesis
-    scouts = config.particles >= 8  # particles 5, 6: scouts far out (hpso.scout_scale > 0)
     moved = body.clip(velocity_hypothesis(state, params.velocity_gain))
     root_particles = config.anchor != "none" and config.particles >= 6  # particles 2, 3 on `roots`
     on0, on1 = adaptive.online_thresholds(mem.quality, seen, params.stats)
@@ -703,11 +685,7 @@ def track_frame(
                 if velocity_particle:
                     on = params.velocity_gain > 0
                     hyp, bounds = _velocity_particle(moved, xs.dof_index, xs.dof_valid, bounds, on)
-                if scouts:
-                    far, bounds = _scouts(jax.random.fold_in(key, 7), x_centre, box, lower, upper, bounds, params)
                 swarm = pso.init_swarm(key, x_centre, box, bounds, config.particles, include_centre=True)
-                if scouts:
-                    swarm = swarm._replace(x=swarm.x.at[5:7].set(jnp.where(params.scout_scale > 0, far, swarm.x[5:7])))
                 if guard:
                     alt = jnp.clip(jnp.where(xs.dof_valid, last[xs.dof_index], 0.0), bounds.lower, bounds.upper)
                     swarm = swarm._replace(x=swarm.x.at[1].set(alt))
@@ -845,7 +823,7 @@ def track_frame(
     r = params.motion_rate
     v_new, v_old = pose - last, last - state.previous
     new_mem = Memory(
-        adaptive.running_update(mem.quality, out.quality, seen, params.stats, quality=True),
+        adaptive.running_update(mem.quality, out.quality, seen, params.stats),
         adaptive.running_update(mem.fitness, f_all, seen, params.stats),
         (1 - r) * mem.ar_xy + r * v_new * v_old,
         (1 - r) * mem.ar_xx + r * v_old * v_old,

@@ -252,7 +252,7 @@ def _online_levels(stream, p=ONLINE):
     def frame(stats, qs):
         q, seen = qs
         tau0, tau1 = adaptive.online_thresholds(stats, seen, p)
-        return adaptive.running_update(stats, q, seen, p, quality=True), (next_level(q, tau0, tau1), tau0, tau1)
+        return adaptive.running_update(stats, q, seen, p), (next_level(q, tau0, tau1), tau0, tau1)
 
     stream = jnp.asarray(stream, jnp.float32)
     seen = jnp.arange(len(stream)) > 0
@@ -290,22 +290,6 @@ def test_online_sudden_drop_repeats_at_w1_then_w2():
     # a smaller dip (between τ0 and τ1) starts the next frame at w1
     mid = (float(t0[-1, 0]) + tau1) / 2
     assert _online_levels(np.concatenate([q, np.full((1, 3), mid)]))[0][-1, 0] == 1
-
-
-def test_online_fall_keeps_a_slow_fall_below_tau1():
-    """`online_fall` < 1: qualities below τ1 enter the statistics slowly, so a step whose quality keeps falling
-    (a kicking leg drifting out of its box, RESULTS §18) stays "not good" instead of becoming the new normal;
-    with the default (1) the statistics follow the fall and it is soon "good" again."""
-    fall = np.concatenate([_steady(20), 1.4 - 0.01 * np.arange(1, 16)[:, None] * np.ones((1, 3))])
-    follow = _online_levels(fall)[0][20:, 0]
-    slow = _online_levels(fall, adaptive.OnlineParams.create(fall=0.1))[0][20:, 0]
-    assert np.sum(slow > 0) > np.sum(follow > 0) and np.all(slow[5:] > 0)
-    # a steady stream never falls below τ1: the same decisions whatever `fall`
-    np.testing.assert_array_equal(
-        _online_levels(_steady(), adaptive.OnlineParams.create(fall=0.1))[0], _online_levels(_steady())[0]
-    )
-    with pytest.raises(ValueError, match="fall"):
-        adaptive.OnlineParams.create(fall=1.5)
 
 
 def _repeat_with(fitness_by_level, tau1):

@@ -355,31 +355,6 @@ def test_velocity_hypothesis_widens_the_bounds_to_reach_it():
     np.testing.assert_allclose(np.asarray(b.upper), [20.0, 0.1, 0.0], atol=1e-6)
 
 
-def test_scouts_sit_scout_scale_boxes_out_within_the_joint_limits():
-    """Particles 5 and 6 (`hpso.scout_scale`): scout_scale boxes from the centre (box-normalised distance), in
-    random directions of the free DOFs, clipped to the joint limits; the bounds grow to contain them; a pinned
-    DOF stays pinned; off (0), the bounds are left as they were."""
-    from apsojax.pso import Bounds
-    from apsojax.track import _scouts
-
-    centre, box = jnp.asarray([0.0, 0.5, 0.0]), jnp.asarray([10.0, 0.2, 0.0])  # DOF 2 pinned
-    lower, upper = jnp.asarray([-1e3, -1.0, 0.0]), jnp.asarray([1e3, 1.0, 0.0])
-    bounds = Bounds(centre - 2 * box, centre + 2 * box)
-    params = TrackerParams.create(scout_scale=3.0)
-    far, b = _scouts(jax.random.key(2), centre, box, lower, upper, bounds, params)
-    far = np.asarray(far)
-    assert far.shape == (2, 3) and np.all(far[:, 2] == 0.0)
-    assert np.all(far[:, 1] <= 1.0) and np.all(far[:, 1] >= -1.0)  # the joint limits hold
-    unclipped = np.abs(far[:, 1]) < 1.0
-    d = np.linalg.norm((far - np.asarray(centre))[:, :2] / np.asarray(box)[:2], axis=1)
-    np.testing.assert_allclose(d[unclipped], 3.0, rtol=1e-5)
-    assert np.all(np.asarray(b.lower) <= far.min(0) + 1e-6) and np.all(np.asarray(b.upper) >= far.max(0) - 1e-6)
-    assert float(b.lower[2]) == float(b.upper[2]) == 0.0
-    _, b0 = _scouts(jax.random.key(2), centre, box, lower, upper, bounds, TrackerParams.create())
-    np.testing.assert_array_equal(np.asarray(b0.lower), np.asarray(bounds.lower))
-    np.testing.assert_array_equal(np.asarray(b0.upper), np.asarray(bounds.upper))
-
-
 def test_velocity_particle_follows_motion_faster_than_the_box(example_seq, example_gt_poses):
     """The body moved 150 mm along x in the last frame and moves on as fast: with boxes of 20 mm (range_scale
     0.2, bounds 40 mm) the search alone stays > 100 mm behind; the velocity particle (gain 1, the same program)

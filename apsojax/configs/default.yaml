@@ -56,7 +56,6 @@ apso:                         # the adaptive scheme (§6)
   online_floor: 0.002         # least d (quality units); also the lost-track test's
   online_prior: 0.01          # d after the first frame
   online_clip: 3.0            # a new value enters the statistics clipped to mean +- online_clip * d (robust update)
-  online_fall: 1.0            # a step quality below tau1 enters the statistics with weight online_rate * online_fall (1: as any; ours)
   escape_scale: 0.0           # > 1: a step still below tau1 after its w2 search is searched once more with its A = 2 box x escape_scale (ours; 0: off)
 
 hpso:                         # HPSO (§5) and the flat pso baseline
@@ -75,7 +74,6 @@ hpso:                         # HPSO (§5) and the flat pso baseline
   velocity_gain: 1.0          # particle 4 of every step at last + velocity_gain * last velocity, bounds widened to it (0: off; ours)
   anchor_gain: 1.0            # tracker.anchor centroid|torso: the swarm centre's root moves by anchor_gain x the centroid's shift
   trunk_inertia: 0.5          # tracker.trunk_refine: the trunk search's starting inertia A (box: A/2 x the A = 2 box; 0.5: 33 moves; ours)
-  scout_scale: 0.0            # particles 5, 6 of every step (swarms of 8+) scout_scale boxes out in random directions, bounds widened (0: off; ours)
   anchor_radius: 200.0        # tracker.anchor torso: half-width (mm) of the trunk band whose silhouette samples set the centroid
 
 apf:                          # the annealed particle filter baseline (Deutscher & Reid 2000; Balan et al. 2005); arrays

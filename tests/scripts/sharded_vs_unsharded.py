@@ -6,7 +6,8 @@ operations run and the results must agree exactly.
 """
 
 import json
-import logging
+import sys
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -16,6 +17,9 @@ from apsojax import Tracker, TrackerConfig
 from apsojax.driver import trial_mesh
 from apsojax.fitness import FitnessConfig
 from apsojax.sequence import load_sequence
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from helpers import count_compiles, frame_compiles  # noqa: E402
 
 # The suite's budget: less compile time. Both sides of every comparison are compiled alike, so the equalities
 # are unchanged (as in two_process.py).
@@ -39,19 +43,9 @@ out["trials_evals_equal"] = bool(np.array_equal(sharded.evaluations, single.eval
 
 
 # 4 chunks of frames 0..8 sharded over 4 devices vs each chunk run on its own from its first frame
-class _Compiles(logging.Handler):  # counts the frame program's XLA compilations (jax_log_compiles)
-    n = 0
-
-    def emit(self, record):
-        self.n += "Finished XLA compilation of jit(_frame_sharded)" in record.getMessage()
-
-
-compiles = _Compiles()
-logging.getLogger("jax").addHandler(compiles)
-jax.config.update("jax_log_compiles", True)
-chunked = tr.run_chunks(seq, 4, trials=1, seed=5, stop=9, progress=False)
-jax.config.update("jax_log_compiles", False)
-out["chunk_compilations"] = compiles.n
+with count_compiles() as counts:  # tests/helpers.py: from JAX's own compile log
+    chunked = tr.run_chunks(seq, 4, trials=1, seed=5, stop=9, progress=False)
+out["chunk_compilations"] = frame_compiles(counts)
 bounds = np.linspace(0, 9, 5).round().astype(int)
 alone = [
     tr.run(
