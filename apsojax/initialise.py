@@ -26,6 +26,8 @@ without ``--init-pose`` this module finds one:
    body scaled to the hull's height in the found pose (`match_stature`), its **lengths fitted** to the
    silhouettes there (`apsojax.calibrate.calibrate_lengths`), the radii again, and a narrow refinement from the
    winner and its variants.
+6. **Lengths over a tracked window** (`apsojax.bodyfit.fit_lengths_tracked`): each length factor in turn,
+   every candidate body scored by tracking the next `InitConfig.window` frames with it; the radii again.
 
 Optionally `keypoint_seed` triangulates 2D keypoints the user already has (OpenPose JSON per camera) into a
 root, heading and arm/leg directions for an extra hypothesis; never required, no model is run.
@@ -108,6 +110,10 @@ class InitConfig:
     - `polish_rounds`: with `variants`, the most rounds of the refinement (another while a variant wins).
     - `stature_frames`: the stature is the tallest visual hull of frames ``frame .. frame + stature_frames - 1``
       (4-5 of them, evenly spaced; 1: the first frame's alone).
+    - `window`: after the first frame, the lengths are fitted by tracking this many frames with each candidate
+      body (`apsojax.bodyfit.fit_lengths_tracked`; 0 or 1: not; skipped with keypoint-measured or given lengths).
+    - `window_trials`: trials of each window run (their mean fitness scores the body).
+    - `window_steps`: the coordinate search's steps of each length factor (within `length_bounds`).
     - `seed`: the searches' random key.
     """
 
@@ -126,6 +132,9 @@ class InitConfig:
     polish_scales: tuple[float, ...] = (0.5, 0.25)
     polish_rounds: int = 2
     stature_frames: int = 12
+    window: int = 10
+    window_trials: int = 2
+    window_steps: tuple[float, ...] = (0.08, 0.04)
     seed: int = 0
 
     def __post_init__(self):
@@ -138,6 +147,11 @@ class InitConfig:
             raise ValueError(f"range_scales must be positive, got {self.range_scales!r} / {self.refine_scales!r}")
         if self.stature_frames < 1:
             raise ValueError(f"stature_frames must be >= 1, got {self.stature_frames!r}")
+        if self.window < 0 or self.window_trials < 1 or not all(0 < s < 1 for s in self.window_steps):
+            raise ValueError(
+                f"window must be >= 0, window_trials >= 1 and window_steps in (0, 1), got {self.window!r}, "
+                f"{self.window_trials!r}, {self.window_steps!r}"
+            )
         if self.length_rounds < 0 or not (0 < self.length_bounds[0] <= 1.0 <= self.length_bounds[1]):
             raise ValueError(f"length_rounds must be >= 0 and length_bounds contain 1, got {self.length_bounds!r}")
 
@@ -174,6 +188,7 @@ class Initialisation(NamedTuple):
     calibration: object  # apsojax.calibrate.Calibration or None
     lengths: object = None  # apsojax.calibrate.LengthCalibration of the last round, or None
     stature_mm: float = math.nan  # the stature the lengths started from (the tallest hull of the first frames)
+    window: object = None  # apsojax.bodyfit.WindowFit of the lengths fitted over tracked frames, or None
 
     def info(self) -> dict:
         """A JSON-able summary (for a run's summary.json)."""
@@ -197,6 +212,8 @@ class Initialisation(NamedTuple):
             ],  # fmt: skip
             "evaluations": int(self.evaluations),
             "length_scales": None if self.lengths is None else {k: round(v, 3) for k, v in self.lengths.scales.items()},
+            "window_scales": None if self.window is None else {k: round(v, 3) for k, v in self.window.scales.items()},
+            "window_frames": None if self.window is None else int(self.window.frames),
         }
 
 
@@ -846,9 +863,28 @@ def initialise(
             say(f"lengths calibrated ({scales}; shoulder drop {lcal.shoulder_drop:.0f} deg)")
         pose, e3 = refine(pose, dims, k)
         evals += e3
+    # NOTE: one frame barely tells lengths apart (see `apsojax.bodyfit`); a few tracked frames do, where the
+    # lengths came from the stature (not from keypoints, which measure them, nor given)
+    wfit = None
+    if config.window > 1 and not given and not measured:
+        from .bodyfit import fit_lengths_tracked
+
+        wfit = fit_lengths_tracked(
+            seq, dims, pose, start=frame, frames=config.window, trials=config.window_trials,
+            steps=config.window_steps, bounds=config.length_bounds, tracking=tracking, observe_config=oc,
+            seed=config.seed + 20, progress=say,
+        )  # fmt: skip
+        evals += wfit.evaluations
+        if wfit.frames and any(s != 1.0 for s in wfit.scales.values()):
+            dims, pose = wfit.dims, wfit.pose
+            dims, cal = calibrated(dims, pose)
+        elif not wfit.frames:
+            wfit = None
     f_final = float(score(dims, pose)[0])
     stature = math.nan if given else stature
-    return Initialisation(np.asarray(pose, np.float32), dims, f_final, hull, hyps, names[h], evals, cal, lcal, stature)
+    return Initialisation(
+        np.asarray(pose, np.float32), dims, f_final, hull, hyps, names[h], evals, cal, lcal, stature, wfit
+    )
 
 
 # ---------------------------------------------------------------------------------------------- keypoints
