@@ -72,6 +72,7 @@ def fit_lengths_tracked(
     steps: tuple[float, ...] = (0.08, 0.04),
     bounds: tuple[float, float] = (0.85, 1.2),
     groups: tuple[str, ...] | None = None,
+    search: str = "coordinate",
     tracking=None,
     observe_config=None,
     seed: int = 0,
@@ -80,7 +81,9 @@ def fit_lengths_tracked(
     """Fit ``dims``' lengths by tracking frames ``start+1 .. start+frames`` of ``seq`` from ``pose`` (see the
     module docstring); ``tracking`` is the `TrackerConfig` whose fitness and hierarchy score (run as HPSO).
 
-    ``groups``: the `LENGTH_GROUPS` searched (default: all; the others keep their factor 1). Stops early with
+    ``search``: ``"coordinate"`` (each factor in turn, ±step, the first better kept) or ``"parabolic"`` (every
+    factor's ±step from the same body, all moved to their parabolas' vertices at once, the best body scored
+    kept). ``groups``: the `LENGTH_GROUPS` searched (default: all; the others keep their factor 1). Stops early with
     the given dims when the sequence has fewer than 2 frames after ``start``. ``progress``: a
     callable taking one line of text, or None.
     """
@@ -90,6 +93,8 @@ def fit_lengths_tracked(
     say = progress or (lambda _msg: None)
     groups = tuple(LENGTH_GROUPS) if groups is None else tuple(groups)
     unknown = [g for g in groups if g not in LENGTH_GROUPS]
+    if search not in ("coordinate", "parabolic"):
+        raise ValueError(f"fit_lengths_tracked: search must be 'coordinate' or 'parabolic', got {search!r}")
     if unknown:
         raise ValueError(f"fit_lengths_tracked: unknown length groups {unknown}; known: {list(LENGTH_GROUPS)}")
     tracking = TrackerConfig() if tracking is None else tracking
@@ -111,17 +116,44 @@ def fit_lengths_tracked(
     scales = {g: 1.0 for g in LENGTH_GROUPS}
     before = best = score(dims)
     moves = []
+    clip = lambda v: float(np.clip(v, bounds[0], bounds[1]))  # noqa: E731
     for step in steps:
+        if search == "coordinate":
+            for g in groups:
+                for sign in (1.0, -1.0):
+                    s = clip(scales[g] + sign * step)
+                    if s == scales[g]:
+                        continue
+                    f = score(with_lengths(dims, {**scales, g: s}))
+                    if f < best:
+                        best, scales[g] = f, s
+                        moves.append((g, s, f))
+                        break  # the other direction cannot be better as well (one optimum per factor)
+            continue
+        # "parabolic": every factor's ±step from the same point, a parabola through each factor's three scores,
+        # all factors moved to their vertices at once (within ±step), and the best of every body scored kept
+        tried = [(best, dict(scales), None)]
+        delta = {}
         for g in groups:
+            f_at = {}
             for sign in (1.0, -1.0):
-                s = float(np.clip(scales[g] + sign * step, bounds[0], bounds[1]))
-                if s == scales[g]:
-                    continue
-                f = score(with_lengths(dims, {**scales, g: s}))
-                if f < best:
-                    best, scales[g] = f, s
-                    moves.append((g, s, f))
-                    break  # the other direction cannot be better as well (one optimum per factor)
+                s = clip(scales[g] + sign * step)
+                if s != scales[g]:
+                    f_at[sign] = score(with_lengths(dims, {**scales, g: s}))
+                    tried.append((f_at[sign], {**scales, g: s}, g))
+            fp, fm = f_at.get(1.0, np.inf), f_at.get(-1.0, np.inf)
+            curv = fp + fm - 2.0 * best
+            if np.isfinite(curv) and curv > 0:
+                delta[g] = float(np.clip(step * (fm - fp) / (2.0 * curv), -step, step))
+            else:
+                delta[g] = step if fp < min(best, fm) else (-step if fm < best else 0.0)
+        joint = {g: clip(scales[g] + delta.get(g, 0.0)) for g in scales}
+        if sum(joint[g] != scales[g] for g in groups) > 1:
+            tried.append((score(with_lengths(dims, joint)), joint, "all"))
+        f, sc, g = min(tried, key=lambda t: t[0])
+        if g is not None:
+            best, scales = f, sc
+            moves.append((g, sc[g] if g != "all" else float("nan"), f))
     fitted = with_lengths(dims, scales)
     said = ", ".join(f"{g} {s:.2f}" for g, s in scales.items() if s != 1.0) or "none moved"
     say(

@@ -113,7 +113,8 @@ class InitConfig:
     - `window`: after the first frame, the lengths are fitted by tracking this many frames with each candidate
       body (`apsojax.bodyfit.fit_lengths_tracked`; 0 or 1: not; skipped with keypoint-measured or given lengths).
     - `window_trials`: trials of each window run (their mean fitness scores the body).
-    - `window_steps`: the coordinate search's steps of each length factor (within `length_bounds`).
+    - `window_steps`: the search's steps of each length factor (within `length_bounds`).
+    - `window_search`: ``"coordinate"`` or ``"parabolic"`` (`apsojax.bodyfit.fit_lengths_tracked`).
     - `seed`: the searches' random key.
     """
 
@@ -135,6 +136,7 @@ class InitConfig:
     window: int = 10
     window_trials: int = 2
     window_steps: tuple[float, ...] = (0.08, 0.04)
+    window_search: str = "parabolic"
     seed: int = 0
 
     def __post_init__(self):
@@ -152,6 +154,8 @@ class InitConfig:
                 f"window must be >= 0, window_trials >= 1 and window_steps in (0, 1), got {self.window!r}, "
                 f"{self.window_trials!r}, {self.window_steps!r}"
             )
+        if self.window_search not in ("coordinate", "parabolic"):
+            raise ValueError(f"window_search must be 'coordinate' or 'parabolic', got {self.window_search!r}")
         if self.length_rounds < 0 or not (0 < self.length_bounds[0] <= 1.0 <= self.length_bounds[1]):
             raise ValueError(f"length_rounds must be >= 0 and length_bounds contain 1, got {self.length_bounds!r}")
 
@@ -871,13 +875,16 @@ def initialise(
 
         wfit = fit_lengths_tracked(
             seq, dims, pose, start=frame, frames=config.window, trials=config.window_trials,
-            steps=config.window_steps, bounds=config.length_bounds, tracking=tracking, observe_config=oc,
-            seed=config.seed + 20, progress=say,
+            steps=config.window_steps, bounds=config.length_bounds, search=config.window_search, tracking=tracking,
+            observe_config=oc, seed=config.seed + 20, progress=say,
         )  # fmt: skip
         evals += wfit.evaluations
         if wfit.frames and any(s != 1.0 for s in wfit.scales.values()):
+            # the first pose was found for the old lengths: the radii and a narrow pass again with the new ones
             dims, pose = wfit.dims, wfit.pose
             dims, cal = calibrated(dims, pose)
+            pose, e4 = refine(pose, dims, 5)
+            evals += e4
         elif not wfit.frames:
             wfit = None
     f_final = float(score(dims, pose)[0])
