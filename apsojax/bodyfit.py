@@ -72,7 +72,7 @@ def fit_lengths_tracked(
     steps: tuple[float, ...] = (0.08, 0.04),
     bounds: tuple[float, float] = (0.85, 1.2),
     groups: tuple[str, ...] | None = None,
-    search: str = "coordinate",
+    search: str = "parabolic",
     tracking=None,
     observe_config=None,
     seed: int = 0,
@@ -104,6 +104,9 @@ def fit_lengths_tracked(
     if n < 2 or not steps:
         return WindowFit(dims, pose, {g: 1.0 for g in LENGTH_GROUPS}, float("nan"), float("nan"), 0, 0, 0, ())
     counts = {"bodies": 0, "evaluations": 0}
+    most = 1 + len(steps) * (2 * len(groups) + (search == "parabolic"))
+    say(f"fitting the body's lengths by tracking frames {start + 1}-{start + n} with each candidate body "
+        f"(at most {most} bodies, {trials} trials each)")  # fmt: skip
 
     def score(d: BodyDims) -> float:
         tracker = Tracker(seq.cameras, d, tracking, observe_config=observe_config, up=seq.up)
