@@ -386,8 +386,8 @@ def _self_initialise(seq, cfg, *, start: int, keypoints=None, keypoint_lengths: 
     )
     try:
         res = initialise(
-            seq, start, tracking=cfg.tracking, observe_config=cfg.observe, dims=dims, keypoints=keypoints,
-            keypoint_lengths=keypoint_lengths, progress=print,
+            seq, start, config=cfg.initialise.init_config(), tracking=cfg.tracking, observe_config=cfg.observe,
+            dims=dims, keypoints=keypoints, keypoint_lengths=keypoint_lengths, progress=print,
         )  # fmt: skip
     except ValueError as e:
         raise CLIError(_one_line(e)) from e

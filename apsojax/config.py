@@ -8,6 +8,7 @@ apso:    {w0: 0.5, w1: 1.2, w2: 2.0, thresholds: null}
 hpso:    {inertia: 2.0, range_scale: 1.0, bound_factor: 2.0}
 apf:     {survival: 0.5, spread: 0.1}           # the annealed particle filter baseline (arrays)
 observe: {diff_threshold: 18.0, ...}            # ObserveConfig (host side)
+initialise: {window: 10, ...}                   # the self-initialisation (without ground truth): InitSettings
 body: null                                      # BodyDims YAML, or null: estimate from the ground truth
 ```
 
@@ -40,6 +41,7 @@ import yaml
 
 from . import adaptive
 from .fitness import FitnessConfig
+from .initialise import InitConfig
 from .observe import ObserveConfig
 from .pso import PSOParams
 from .track import TrackerConfig, TrackerParams
@@ -160,6 +162,26 @@ class APFSettings:
     spread: float = _setting(_CREATE["apf_spread"], gt=0)
 
 
+_INIT = InitConfig()
+
+
+@dataclasses.dataclass(frozen=True)
+class InitSettings:
+    """The self-initialisation's settings a run may change (`apsojax.initialise.InitConfig`, whose defaults they
+    take; its other fields keep theirs): the window fit of the lengths (`apsojax.bodyfit`) and the seed."""
+
+    window: int = _setting(_INIT.window, ge=0)
+    window_trials: int = _setting(_INIT.window_trials, ge=1)
+    window_search: Literal["parabolic", "coordinate"] = _INIT.window_search
+    seed: int = _setting(_INIT.seed, ge=0)
+
+    def init_config(self) -> InitConfig:
+        """`apsojax.initialise.DEFAULT_CONFIG` with these settings."""
+        from .initialise import DEFAULT_CONFIG  # read when called (a caller may have replaced it)
+
+        return dataclasses.replace(DEFAULT_CONFIG, **dataclasses.asdict(self))
+
+
 SECTION_TYPES: dict[str, type] = {
     "tracker": TrackerConfig,
     "fitness": FitnessConfig,
@@ -168,6 +190,7 @@ SECTION_TYPES: dict[str, type] = {
     "hpso": HPSOSettings,
     "apf": APFSettings,
     "observe": ObserveConfig,
+    "initialise": InitSettings,
 }
 """The dataclass each section's keys are the fields of (`tracker` without its nested `fitness`)."""
 
@@ -303,6 +326,7 @@ class RunConfig:
     - `tracking`: :class:`apsojax.track.TrackerConfig` (its `fitness` is the `fitness:` section).
     - `observe`: :class:`apsojax.observe.ObserveConfig`.
     - `pso`, `apso`, `hpso`, `apf`: the coefficients that go into :class:`apsojax.track.TrackerParams`.
+    - `initialise`: :class:`InitSettings`, the self-initialisation's (a sequence without ground truth).
     - `body`: path of a BodyDims YAML, or None to estimate the body from the sequence's ground truth.
     - `source`: the file the configuration was read from (None: defaults and overrides only).
     """
@@ -313,6 +337,7 @@ class RunConfig:
     apso: APSOSettings = APSOSettings()
     hpso: HPSOSettings = HPSOSettings()
     apf: APFSettings = APFSettings()
+    initialise: InitSettings = InitSettings()
     body: str | None = None
     source: str | None = dataclasses.field(default=None, compare=False)
 
@@ -334,6 +359,7 @@ class RunConfig:
             "hpso": self.hpso,
             "apf": self.apf,
             "observe": self.observe,
+            "initialise": self.initialise,
         }
 
     def to_dict(self) -> dict[str, Any]:
@@ -581,6 +607,7 @@ def _build(
             apso=APSOSettings(**a),
             hpso=HPSOSettings(**h),
             apf=APFSettings(**merged["apf"]),
+            initialise=InitSettings(**merged["initialise"]),
             body=merged["body"],
             source=source,
         )

@@ -284,3 +284,18 @@ def test_tracker_from_config(example_path, tmp_path):
     assert float(tr.params.range_scale) == 0.5
     hp = cfg.replace({"tracker.method": "hpso"}).tracker(seq)
     assert hp.config.method == "hpso" and np.all(np.isneginf(np.asarray(hp.params.tau0)))
+
+
+def test_the_initialise_section_reaches_the_self_initialisation(monkeypatch):
+    import apsojax.initialise  # noqa: F401
+
+    init = __import__("sys").modules["apsojax.initialise"]
+    cfg = load_config(None, {"initialise.window": 0, "initialise.seed": 3})
+    ic = cfg.initialise.init_config()
+    assert ic.window == 0 and ic.seed == 3 and ic.particles == init.InitConfig().particles  # the rest: defaults
+    assert RunConfig().initialise.init_config() == init.InitConfig()
+    small = init.InitConfig(particles=12)
+    monkeypatch.setattr(init, "DEFAULT_CONFIG", small)  # read when called, not at import
+    assert cfg.initialise.init_config().particles == 12
+    with pytest.raises(ConfigError, match=r"initialise\.window_trials: must be an integer >= 1, got 0"):
+        load_config(None, {"initialise.window_trials": 0})

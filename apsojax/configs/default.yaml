@@ -113,5 +113,11 @@ observe:                      # image cues (host side, OpenCV): see apsojax.obse
                               # silhouette refused) stops the run, or is skipped for that frame (tracked on the other
                               # views, at least 2; a warning names the file; records/views.npy and summary.json say which)
 
+initialise:                   # the self-initialisation (`track` without ground truth or --init-pose; apsojax.initialise)
+  window: 10                  # after the first frame, the body's lengths fitted by tracking this many frames with each candidate body (ours; apsojax/bodyfit.py; 0: off, 2-3 minutes faster on 2 cores)
+  window_trials: 2            # trials of each window run (their mean fitness scores a body)
+  window_search: parabolic    # parabolic (every length factor +-step from one body, moved to its parabola's vertex, all at once) | coordinate (one factor at a time)
+  seed: 0                     # the searches' random key
+
 body: null                    # a BodyDims YAML (lengths:, radii:) or null: estimated from the ground truth of the
                               # initial frame (a sequence without ground truth needs one)
