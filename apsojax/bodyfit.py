@@ -12,10 +12,13 @@ lengths from the true first pose, 22 mm with the true lengths from the estimated
 (HPSO, §5: the same full search in every frame whatever the body, where APSO's starting levels would follow
 each candidate's own running statistics) over the first frames from the first pose, and the mean whole-body
 fitness of the tracked frames is the body's score. The pose is thereby re-searched for every candidate body,
-which a fit at fixed angles cannot do. The lengths are searched one `LENGTH_GROUPS` factor at a time (a
-coordinate search, steps of ±8% then ±4%, within ``bounds``), every candidate tracked with the same key
-(common random numbers: the differences between candidates are the bodies', not the swarms' draws). A run of
-the window costs ``frames × trials`` tracked frames; the default search scores at most 29 bodies.
+which a fit at fixed angles cannot do. The `LENGTH_GROUPS` factors are searched in steps of ±8% then ±4%
+(within ``bounds``): by default every factor's ±step from the same body, each moved to the vertex of the parabola
+through its three scores, all at once, and the best body scored kept (``search="parabolic"``); or one factor at a
+time, the first better step kept (``"coordinate"``). Every candidate is tracked with the same key (common random
+numbers: the differences between candidates are the bodies', not the swarms' draws), and the window's frames are
+observed once for all of them (the observations do not depend on the body). A run of the window costs
+``frames × trials`` tracked frames; the default search scores at most 31 bodies.
 """
 
 from __future__ import annotations
@@ -25,12 +28,13 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .body import JOINT_NAMES, Body, BodyDims, joint_positions
-from .calibrate import LENGTH_GROUPS, with_lengths
+from .body import BodyDims
+from .calibrate import LENGTH_GROUPS, keep_feet, with_lengths
 
-__all__ = ["WindowFit", "fit_lengths_tracked", "keep_feet"]
+__all__ = ["SEARCHES", "WindowFit", "fit_lengths_tracked"]
 
-_ANKLES = [JOINT_NAMES.index("lankle"), JOINT_NAMES.index("rankle")]
+SEARCHES = ("parabolic", "coordinate")
+"""The searches of the length factors `fit_lengths_tracked` offers (the first is the default)."""
 
 
 class WindowFit(NamedTuple):
@@ -45,20 +49,6 @@ class WindowFit(NamedTuple):
     evaluations: int  # fitness evaluations of all those runs
     frames: int  # frames of the window (after the first)
     moves: tuple[tuple[str, float, float], ...]  # (group, factor, fitness) of each accepted move
-
-
-def keep_feet(dims_from: BodyDims, dims_to: BodyDims, pose, up) -> np.ndarray:
-    """``pose`` with its root moved along ``up`` so that its lower ankle is as high with ``dims_to`` as it was
-    with ``dims_from`` (longer legs lift the pelvis rather than push the feet through the floor)."""
-    upv = np.asarray(up, np.float64) / np.linalg.norm(up)
-    pose = np.asarray(pose, np.float32)
-
-    def low(d):
-        return float((np.asarray(joint_positions(Body.create(d, up=up), pose))[_ANKLES] @ upv).min())
-
-    out = pose.copy()
-    out[:3] -= ((low(dims_to) - low(dims_from)) * upv).astype(np.float32)
-    return out
 
 
 def fit_lengths_tracked(
@@ -93,8 +83,8 @@ def fit_lengths_tracked(
     say = progress or (lambda _msg: None)
     groups = tuple(LENGTH_GROUPS) if groups is None else tuple(groups)
     unknown = [g for g in groups if g not in LENGTH_GROUPS]
-    if search not in ("coordinate", "parabolic"):
-        raise ValueError(f"fit_lengths_tracked: search must be 'coordinate' or 'parabolic', got {search!r}")
+    if search not in SEARCHES:
+        raise ValueError(f"fit_lengths_tracked: search must be one of {SEARCHES}, got {search!r}")
     if unknown:
         raise ValueError(f"fit_lengths_tracked: unknown length groups {unknown}; known: {list(LENGTH_GROUPS)}")
     tracking = TrackerConfig() if tracking is None else tracking
@@ -108,8 +98,21 @@ def fit_lengths_tracked(
     say(f"fitting the body's lengths by tracking frames {start + 1}-{start + n} with each candidate body "
         f"(at most {most} bodies, {trials} trials each)")  # fmt: skip
 
+    seen: dict = {}  # (frame, missing_views) -> (observations, lost-view lines), shared by every candidate
+
+    class SameFrames(Tracker):
+        def observations(self, seq, frame, *, missing_views=None, lost=None):
+            if (frame, missing_views) not in seen:
+                lines: list[str] = []
+                obs = super().observations(seq, frame, missing_views=missing_views, lost=lines)
+                seen[frame, missing_views] = obs, tuple(lines)
+            obs, lines = seen[frame, missing_views]
+            if lost is not None:
+                lost.extend(lines)
+            return obs
+
     def score(d: BodyDims) -> float:
-        tracker = Tracker(seq.cameras, d, tracking, observe_config=observe_config, up=seq.up)
+        tracker = SameFrames(seq.cameras, d, tracking, observe_config=observe_config, up=seq.up)
         r = tracker.run(seq, keep_feet(dims, d, pose, seq.up), trials=trials, seed=seed, start=start,
                         stop=start + n + 1, progress=False)  # fmt: skip
         counts["bodies"] += 1

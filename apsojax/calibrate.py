@@ -152,6 +152,21 @@ def with_lengths(dims: BodyDims, scales, shoulder_drop: float | None = None) -> 
 _ANKLES = np.array([JOINT_NAMES.index("lankle"), JOINT_NAMES.index("rankle")])
 
 
+def keep_feet(dims_from: BodyDims, dims_to: BodyDims, pose, up) -> np.ndarray:
+    """``pose`` with its root moved along ``up`` so that its lower ankle is as high with ``dims_to`` as it was
+    with ``dims_from`` (longer legs lift the pelvis rather than push the feet through the floor): on the host, one
+    pose and one body, what `calibrate_lengths` does inside its batched scoring (`_length_scores`)."""
+    upv = np.asarray(up, np.float64) / np.linalg.norm(up)
+    pose = np.asarray(pose, np.float32)
+
+    def low(d):
+        return float((np.asarray(joint_positions(Body.create(d, up=up), pose))[_ANKLES] @ upv).min())
+
+    out = pose.copy()
+    out[:3] -= ((low(dims_to) - low(dims_from)) * upv).astype(np.float32)
+    return out
+
+
 @eqx.filter_jit
 def _length_scores(models: Model, cams: Cameras, obs: Observations, poses, up, low0, config: FitnessConfig):
     """Mean fitness over frames of each stacked model at ``poses`` with the root moved along ``up`` so that the

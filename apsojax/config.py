@@ -172,7 +172,7 @@ class InitSettings:
 
     window: int = _setting(_INIT.window, ge=0)
     window_trials: int = _setting(_INIT.window_trials, ge=1)
-    window_search: Literal["parabolic", "coordinate"] = _INIT.window_search
+    window_search: Literal["parabolic", "coordinate"] = _INIT.window_search  # apsojax.bodyfit.SEARCHES
     seed: int = _setting(_INIT.seed, ge=0)
 
     def init_config(self) -> InitConfig:

@@ -154,8 +154,10 @@ class InitConfig:
                 f"window must be >= 0, window_trials >= 1 and window_steps in (0, 1), got {self.window!r}, "
                 f"{self.window_trials!r}, {self.window_steps!r}"
             )
-        if self.window_search not in ("coordinate", "parabolic"):
-            raise ValueError(f"window_search must be 'coordinate' or 'parabolic', got {self.window_search!r}")
+        from .bodyfit import SEARCHES
+
+        if self.window_search not in SEARCHES:
+            raise ValueError(f"window_search must be one of {SEARCHES}, got {self.window_search!r}")
         if self.length_rounds < 0 or not (0 < self.length_bounds[0] <= 1.0 <= self.length_bounds[1]):
             raise ValueError(f"length_rounds must be >= 0 and length_bounds contain 1, got {self.length_bounds!r}")
 
@@ -879,14 +881,14 @@ def initialise(
             observe_config=oc, seed=config.seed + 20, progress=say,
         )  # fmt: skip
         evals += wfit.evaluations
-        if wfit.frames and any(s != 1.0 for s in wfit.scales.values()):
+        if not wfit.frames:  # too short a sequence after `frame`: nothing was fitted
+            wfit = None
+        elif any(s != 1.0 for s in wfit.scales.values()):
             # the first pose was found for the old lengths: the radii and a narrow pass again with the new ones
             dims, pose = wfit.dims, wfit.pose
             dims, cal = calibrated(dims, pose)
             pose, e4 = refine(pose, dims, 5)
             evals += e4
-        elif not wfit.frames:
-            wfit = None
     f_final = float(score(dims, pose)[0])
     stature = math.nan if given else stature
     return Initialisation(

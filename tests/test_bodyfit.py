@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from apsojax.body import JOINT_NAMES, Body, BodyDims, joint_positions
-from apsojax.bodyfit import fit_lengths_tracked, keep_feet
-from apsojax.calibrate import with_lengths
+from apsojax.bodyfit import fit_lengths_tracked
+from apsojax.calibrate import keep_feet, with_lengths
 
 _ANKLES = [JOINT_NAMES.index("lankle"), JOINT_NAMES.index("rankle")]
 

@@ -297,5 +297,8 @@ def test_the_initialise_section_reaches_the_self_initialisation(monkeypatch):
     small = init.InitConfig(particles=12)
     monkeypatch.setattr(init, "DEFAULT_CONFIG", small)  # read when called, not at import
     assert cfg.initialise.init_config().particles == 12
+    from apsojax.bodyfit import SEARCHES
+
+    assert SCHEMA["initialise"]["window_search"].choices == SEARCHES  # the Literal spells bodyfit's searches
     with pytest.raises(ConfigError, match=r"initialise\.window_trials: must be an integer >= 1, got 0"):
         load_config(None, {"initialise.window_trials": 0})
