@@ -274,6 +274,7 @@ def _prepare(
     cfg,
     *,
     start: int,
+    stop: int | None = None,
     init_from_gt: int | None = None,
     init_pose: str | None = None,
     keypoints=None,
@@ -284,7 +285,8 @@ def _prepare(
     The body is decided in one place (:func:`apsojax.calibrate.resolve_body`): the config's `body:` file, else
     estimated from the ground truth and its radii calibrated at the initial pose, whichever way it was given.
     Without ground truth and without ``init_pose`` the first frame is found from the images
-    (:func:`apsojax.initialise.initialise`)."""
+    (:func:`apsojax.initialise.initialise`), reading no frame at or past ``stop`` (the run's end; default: the
+    sequence's)."""
     gt = seq.ground_truth
     if init_from_gt is not None:
         if gt is None:
@@ -295,7 +297,9 @@ def _prepare(
         if not 0 <= init_from_gt < seq.n_frames:
             raise CLIError(f"--init-from-gt {init_from_gt}: frame out of range 0..{seq.n_frames - 1}", 2)
     elif gt is None and init_pose is None:
-        return _self_initialise(seq, cfg, start=start, keypoints=keypoints, keypoint_lengths=keypoint_lengths)
+        return _self_initialise(
+            seq, cfg, start=start, stop=stop, keypoints=keypoints, keypoint_lengths=keypoint_lengths
+        )
     if gt is None and cfg.body is None:
         raise CLIError(
             f"{seq.path}: the sequence has no ground truth to estimate the body from; set body: in the "
@@ -370,14 +374,21 @@ def _imported_keypoints(seq) -> str | None:
     return str(folder) if isinstance(folder, str) and Path(folder).is_dir() else None
 
 
-def _self_initialise(seq, cfg, *, start: int, keypoints=None, keypoint_lengths: bool = True):
+def _self_initialise(seq, cfg, *, start: int, stop: int | None = None, keypoints=None, keypoint_lengths: bool = True):
     """The first frame and body from the images alone (`apsojax.initialise`), said in one line; the tracker
     carries what was done (``tracker.initialisation``) for the run's summary.json. With 2D keypoints (given,
     or the import's) they also give the body lengths (unless ``keypoint_lengths`` is False) and every frame's
-    keypoint term while tracking (``tracker.keypoints``; `apsojax.fitness`, ``fitness.keypoint_weight``)."""
+    keypoint term while tracking (``tracker.keypoints``; `apsojax.fitness`, ``fitness.keypoint_weight``).
+    The lengths' tracked window (``initialise.window``) stays within the run's frames: at most ``stop - start - 1``
+    frames after ``start`` (a user who tracks 3 frames does not wait for 10 to be tracked 31 times)."""
+    import dataclasses
+
     from .initialise import initialise
 
     dims = cfg.body_dims()
+    init_config = cfg.initialise.init_config()
+    if stop is not None and init_config.window > stop - start - 1:
+        init_config = dataclasses.replace(init_config, window=max(stop - start - 1, 0))
     keypoints = _keypoint_folder(seq, keypoints)  # given, else the import's; --no-keypoints: none
     print(
         f"{seq.path}: no ground truth and no --init-pose: initialising frame {start} from the images "
@@ -386,7 +397,7 @@ def _self_initialise(seq, cfg, *, start: int, keypoints=None, keypoint_lengths: 
     )
     try:
         res = initialise(
-            seq, start, config=cfg.initialise.init_config(), tracking=cfg.tracking, observe_config=cfg.observe,
+            seq, start, config=init_config, tracking=cfg.tracking, observe_config=cfg.observe,
             dims=dims, keypoints=keypoints, keypoint_lengths=keypoint_lengths, progress=print,
         )  # fmt: skip
     except ValueError as e:
@@ -619,7 +630,7 @@ def cmd_demo(args) -> int:
         raise CLIError(f"--frames must be 1..{seq.n_frames - 1} (frames tracked after frame 0), got {args.frames}", 2)
     cfg = _config(args, **{"tracker.method": args.method, "observe.missing_views": args.missing_views})
     start, stop = 0, args.frames + 1
-    tracker, pose0, init, dims = _prepare(seq, cfg, start=start)
+    tracker, pose0, init, dims = _prepare(seq, cfg, start=start, stop=stop)
     print(
         f"apsojax demo: {cfg.method.upper()} on the bundled example '{seq.name}' ({len(seq.camera_names)} views), "
         f"{args.frames} frames, {args.trials} trial(s), initial pose: {init}",
@@ -657,8 +668,8 @@ def cmd_track(args) -> int:
         print(f"Resuming {out}: {len(resumed.result.frames)} of {stop - start - 1} frames done", flush=True)
     else:
         tracker, pose0, init, dims = _prepare(
-            seq, cfg, start=start, init_from_gt=args.init_from_gt, init_pose=args.init_pose, keypoints=args.keypoints,
-            keypoint_lengths=args.keypoint_lengths,
+            seq, cfg, start=start, stop=stop, init_from_gt=args.init_from_gt, init_pose=args.init_pose,
+            keypoints=args.keypoints, keypoint_lengths=args.keypoint_lengths,
         )  # fmt: skip
     _, wall = _run_to_dir(args, seq, cfg, tracker, pose0, init, dims, start, stop, out, resumed)
     print(_run_table(read_run(out).summary))
@@ -724,7 +735,7 @@ def cmd_compare(args) -> int:
         per_method = {}
         for m in methods:
             cfg = base.replace({"tracker": {"method": m}})
-            tracker, pose0, init, _ = _prepare(seq, cfg, start=start, init_pose=args.init_pose)
+            tracker, pose0, init, _ = _prepare(seq, cfg, start=start, stop=stop, init_pose=args.init_pose)
             res, _, exc = _track_frames(
                 tracker,
                 seq,

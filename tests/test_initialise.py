@@ -133,6 +133,27 @@ def test_cli_track_without_ground_truth_self_initialises(example_path, tmp_path,
     assert not (tmp_path / "o3" / "summary.json").exists()
 
 
+def test_the_lengths_window_stays_within_the_frames_the_user_tracks(example_path, tmp_path, monkeypatch):
+    """`track SEQ --frames 0:4` self-initialises with a window of at most the 3 frames it tracks (the config's
+    10 would track frames the run never reads, 31 times over); a run as long as the window keeps it."""
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def fake(seq, frame, *, config, **kw):  # the config the command line hands over, then stop
+        seen.append((frame, config.window))
+        raise Stop
+        # (the command line turns any exception into a one-line error and a non-zero exit)
+
+    monkeypatch.setattr(init, "initialise", fake)
+    seq = tmp_path / "nogt"
+    shutil.copytree(example_path, seq, ignore=shutil.ignore_patterns("ground_truth"))
+    for frames, want in (("0:4", 3), ("2:5", 2), ("0:29", 10)):
+        rc = main(["track", str(seq), "--out", str(tmp_path / f"run{frames[0]}{frames[-1]}"), "--frames", frames])
+        assert rc != 0 and seen[-1] == (int(frames.split(":")[0]), want)
+
+
 def test_keypoint_seed_from_openpose_files(scene, tmp_path):
     """2D keypoints (BODY_25, one JSON per camera, a second 'person' of noise in each view) triangulate into a
     start pose near the true one."""
