@@ -114,7 +114,7 @@ observe:                      # image cues (host side, OpenCV): see apsojax.obse
                               # views, at least 2; a warning names the file; records/views.npy and summary.json say which)
 
 initialise:                   # the self-initialisation (`track` without ground truth or --init-pose; apsojax.initialise)
-  window: 10                  # after the first frame, the body's lengths fitted by tracking this many frames with each candidate body (ours; apsojax/bodyfit.py; 0: off, 2-3 minutes faster on 2 cores)
+  window: 10                  # after the first frame, the body's lengths fitted by tracking this many frames with each candidate body (ours; apsojax/bodyfit.py; 0: off, 2-3 minutes faster on 2 cores; `track --frames A:B` caps it at the B-A-1 frames tracked)
   window_trials: 2            # trials of each window run (their mean fitness scores a body)
   window_search: parabolic    # parabolic (every length factor +-step from one body, moved to its parabola's vertex, all at once) | coordinate (one factor at a time)
   seed: 0                     # the searches' random key
