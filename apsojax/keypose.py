@@ -75,6 +75,25 @@ def keep_limbs(
     return body.clip(after.at[jnp.asarray(_LIMB_DOFS)].set(angles))
 
 
+_TORSO = NODE_INDEX["torso"]
+_TORSO_DOFS = tuple(DOF_INDEX[d] for d in NODES[_TORSO].dofs[1:])  # β2, γ2 (the torso has no Rx DOF)
+
+
+def hold_torso(
+    body: Body, before: Float[Array, " 31"], after: Float[Array, " 31"], R_before: Float[Array, "13 3 3"] | None = None
+) -> Float[Array, " 31"]:
+    """``after`` (a pose whose pelvis turned from ``before``'s) with the torso's DOFs (β2, γ2) set so that the
+    torso keeps the world orientation it had in ``before``, as far as its two DOFs allow (the Rx part of the
+    needed rotation is dropped: a pelvis turned about its own y axis, the hip-to-hip line, is held exactly, one
+    turned about its vertical axis nearly so); not clipped (`keep_limbs` clips). ``R_before`` as in
+    `keep_limbs`. (The trunk search's ``trunk_torso="held"``, `apsojax.track.trunk_search`.)"""
+    R0 = fk(body, before)[0] if R_before is None else R_before
+    R1, _ = fk(body, after)
+    L = body.rest[_TORSO].T @ R1[NODES[_TORSO].parent].T @ R0[_TORSO]
+    _, b, g = _xyz_angles(L)
+    return after.at[jnp.asarray(_TORSO_DOFS)].set(jnp.stack([b, g]).astype(after.dtype))
+
+
 def _solve(cams: Cameras, kp: Float[Array, "C J 3"], w: Float[Array, "C J"]) -> Float[Array, "J 3"]:
     """Weighted DLT: for each joint the point minimising Σ_c w (x r3·X + x t3 − r1·X − t1)² + (same for y)."""
     R, t = cams.R, cams.t  # (C, 3, 3), (C, 3)

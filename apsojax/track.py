@@ -82,7 +82,7 @@ from .fitness import (
     view_weights,
 )
 from .hierarchy import Hierarchy, dof_half_ranges, flat_hierarchy, hpso_hierarchy, scatter_dofs
-from .keypose import TRUNK_DOFS, keep_limbs, keypoint_pose
+from .keypose import TRUNK_DOFS, hold_torso, keep_limbs, keypoint_pose
 
 __all__ = [
     "TrackerConfig",
@@ -118,7 +118,14 @@ class TrackerConfig:
       the recovery hypotheses. No effect on a frame without keypoints.
     - `trunk_refine`: after each pass's hierarchy, search the trunk's 8 DOFs (root position and orientation,
       torso) once more with the limbs keeping their world directions (`trunk_search`), scored on the whole body
-      (``"whole"``) or on the segments the hierarchy's trunk steps score (``"placed"``); ``"none"``: off.
+      (``"whole"``), on the segments the hierarchy's trunk steps score (``"placed"``) or on those and the thighs
+      (``"hips"``: a pelvis turned under a still torso moves the hip joints, which only the legs show);
+      ``"none"``: off.
+    - `trunk_torso`: the trunk search's torso DOFs as they are (``"free"``) or ``"held"``: the pelvis turns under
+      a torso kept in the world (`apsojax.keypose.hold_torso`; a walk's pelvis yaws and rolls against its
+      torso), plus each particle's own torso move. Not the default: with ``"hips"`` it is better on 11 of 14
+      suite sequences (walks, jog, run by 1-3 mm), worse on a kick (+11 mm) and flat over the suite (RESULTS
+      §20).
     - `fitness`: the kernel's `FitnessConfig`.
     - `max_iterations`: static cap on PSO moves per search (the schedule stops at 60 for A = 2); a search it
       cuts short is recorded (`FrameRecord.result`).
@@ -139,7 +146,8 @@ class TrackerConfig:
     anchor: Literal["none", "centroid", "torso"] = "centroid"
     recover: bool = True
     keypoint_pose: bool = True
-    trunk_refine: Literal["none", "whole", "placed"] = "placed"
+    trunk_refine: Literal["none", "whole", "placed", "hips"] = "placed"
+    trunk_torso: Literal["free", "held"] = "free"
     fitness: FitnessConfig = FitnessConfig()
     max_iterations: int = dataclasses.field(default=200, metadata={"ge": 1, "le": 100_000})
     partial: bool = True
@@ -155,8 +163,10 @@ class TrackerConfig:
             raise ValueError(f"scoring must be 'placed' or 'whole', got {self.scoring!r}")
         if self.predict not in ("none", "velocity", "damped", "ar"):
             raise ValueError(f"predict must be 'none', 'velocity', 'damped' or 'ar', got {self.predict!r}")
-        if self.trunk_refine not in ("none", "whole", "placed"):
-            raise ValueError(f"trunk_refine must be 'none', 'whole' or 'placed', got {self.trunk_refine!r}")
+        if self.trunk_refine not in ("none", "whole", "placed", "hips"):
+            raise ValueError(f"trunk_refine must be 'none', 'whole', 'placed' or 'hips', got {self.trunk_refine!r}")
+        if self.trunk_torso not in ("free", "held"):
+            raise ValueError(f"trunk_torso must be 'free' or 'held', got {self.trunk_torso!r}")
         if self.anchor not in ("none", "centroid", "torso"):
             raise ValueError(f"anchor must be 'none', 'centroid' or 'torso', got {self.anchor!r}")
         if self.n_particles < 2 or self.flat_particles < 2:
@@ -564,13 +574,16 @@ def _last_trunk_step(hier: Hierarchy) -> int | None:
     return moves[-1] if moves else None
 
 
-def _trunk_segments(hier: Hierarchy) -> tuple[int, ...]:
+def _trunk_segments(hier: Hierarchy, hips: bool = False) -> tuple[int, ...]:
     """(static) The segments the hierarchy's last step that moves a trunk DOF scores: with "placed" scoring,
-    those placed by it and the steps before (Table 2: the trunk and the upper arms), with "whole" every one."""
+    those placed by it and the steps before (Table 2: the trunk and the upper arms), with "whole" every one;
+    ``hips``: and the thighs."""
     last = _last_trunk_step(hier)
     if hier.scoring == "whole":
         return tuple(range(len(SEGMENT_NAMES)))
     placed = {x for st in hier.steps[: last + 1] for x in st.segments}
+    if hips:
+        placed |= {"lupperleg", "rupperleg"}
     return tuple(i for i, n in enumerate(SEGMENT_NAMES) if n in placed)
 
 
@@ -581,8 +594,10 @@ def trunk_search(
     the 8 trunk DOFs (root position and orientation, torso: `apsojax.keypose.TRUNK_DOFS`) whose particles are
     ``pose`` with those DOFs replaced and the upper arms, head and thighs turned back to the world directions
     they have in ``pose`` (`apsojax.keypose.keep_limbs`), scored on the segments the hierarchy's trunk steps
-    score (``trunk_refine="placed"``, partially evaluated where the steps are) or on the whole body
-    (``"whole"``). Its box is the hierarchy's A = 2 box of each DOF × ``trunk_inertia`` / 2, its starting
+    score (``trunk_refine="placed"``, partially evaluated where the steps are), on those and the thighs
+    (``"hips"``) or on the whole body (``"whole"``); with ``trunk_torso="held"`` each particle's torso
+    keeps its world orientation as the pelvis turns (`apsojax.keypose.hold_torso`), plus the particle's own torso
+    move. Its box is the hierarchy's A = 2 box of each DOF × ``trunk_inertia`` / 2, its starting
     inertia ``trunk_inertia``; particle 0 is ``pose``, so the result is never worse by that fitness; the swarm
     has ``n_particles`` (the steps' size, also under the flat baseline). Returns the pose and the evaluations."""
     # NOTE (RESULTS §14, §16): Table 2 moves the root position, its orientation and the torso one step at a
@@ -600,11 +615,24 @@ def trunk_search(
     reach = jnp.where(box > 0, params.bound_factor * box, 0.0)
     bounds = pso.Bounds(jnp.maximum(body.lower[idx], x0 - reach), jnp.minimum(body.upper[idx], x0 + reach))
     R_pose = fk(body, pose)[0]  # once for the swarm
-    moved = jax.vmap(lambda x: keep_limbs(body, pose, pose.at[idx].set(x), R_pose))
-    if config.trunk_refine == "placed":
+    if config.trunk_torso == "held":
+        # the pelvis turns under the torso: each particle's torso DOFs are the ones that keep the torso where it
+        # was (`hold_torso`) plus the particle's own torso move from ``pose``
+        tk = jnp.asarray([TRUNK_DOFS.index(d) for d in (DOF_INDEX["beta2"], DOF_INDEX["gamma2"])])
+        ti = idx[tk]
+
+        def one(x):
+            p = hold_torso(body, pose, pose.at[idx].set(x), R_pose)
+            return keep_limbs(body, pose, body.clip(p.at[ti].add(x[tk] - pose[ti])), R_pose)
+
+        moved = jax.vmap(one)
+    else:
+        moved = jax.vmap(lambda x: keep_limbs(body, pose, pose.at[idx].set(x), R_pose))
+    if config.trunk_refine in ("placed", "hips"):
         # the segments the last step that moves a trunk DOF scores (Table 2, "placed": the trunk and the upper
-        # arms), the image silhouette the others cover at ``pose`` left out, as a step's fitness does
-        scored = _trunk_segments(hier)
+        # arms; "hips": and the thighs), the image silhouette the others cover at ``pose`` left out, as a step's
+        # fitness does
+        scored = _trunk_segments(hier, hips=config.trunk_refine == "hips")
         w = jnp.zeros(len(SEGMENT_NAMES), jnp.float32).at[jnp.asarray(scored, jnp.int32)].set(1.0)
         if config.partial and config.fitness.sampler == "2d":
             # every scored segment moves (the limbs move too, but are not scored): the partial evaluation of

@@ -215,3 +215,75 @@ def test_trunk_search_partial_evaluation_equals_the_full_one(example_tracker, ex
     full = np.asarray(swarm_fitness(tr.model, tr.cameras, obs, moved, w, fc, covered))
     np.testing.assert_allclose(part, full, atol=2e-6)
     assert np.ptp(full) > 0.01  # the poses differ in fitness: the comparison is not of constants
+
+
+def _zyx_angles(M):
+    """(α, β, γ) with Rz(γ) Ry(β) Rx(α) = M: the root's DOF order (`apsojax.body`)."""
+    return jnp.arctan2(M[2, 1], M[2, 2]), -jnp.arcsin(jnp.clip(M[2, 0], -1.0, 1.0)), jnp.arctan2(M[1, 0], M[0, 0])
+
+
+def test_hold_torso_keeps_the_torso_in_the_world_as_the_pelvis_tilts(example_tracker, example_gt_poses):
+    """`hold_torso` (the trunk search's ``trunk_torso="held"``): the pelvis of a walking frame tilted 25° about
+    its own y axis (the hip-to-hip axis: a tilt under a still torso) with the torso re-expressed keeps the
+    torso's world rotation to float rounding, while the pelvis did turn; without it the torso turns with it."""
+    from apsojax.body import NODE_INDEX, fk
+    from apsojax.keypose import hold_torso
+
+    body = example_tracker.body
+    pose = jnp.asarray(example_gt_poses[3])
+    R0 = fk(body, pose)[0]
+    tilt = jnp.asarray([[np.cos(0.44), 0, np.sin(0.44)], [0, 1, 0], [-np.sin(0.44), 0, np.cos(0.44)]], jnp.float32)
+    a, b, g = _zyx_angles((body.base @ body.rest[0]).T @ R0[0] @ tilt)  # the pelvis DOFs of that rotation
+    pel = [DOF_INDEX[d] for d in ("alpha1", "beta1", "gamma1")]
+    tilted = pose.at[jnp.asarray(pel)].set(jnp.stack([a, b, g]))
+    held = hold_torso(body, pose, tilted, R0)
+    R_free, R_held = fk(body, tilted)[0], fk(body, held)[0]
+    t = NODE_INDEX["torso"]
+    assert float(jnp.abs(R_held[0] - R_free[0]).max()) == 0.0  # the pelvis is the tilted one
+    assert float(jnp.abs(R_free[0] - R0[0]).max()) > 0.2
+    np.testing.assert_allclose(np.asarray(R_held[t]), np.asarray(R0[t]), atol=2e-5)
+    assert float(jnp.abs(R_free[t] - R0[t]).max()) > 0.2
+    unchanged = [i for i in range(31) if i not in (DOF_INDEX["beta2"], DOF_INDEX["gamma2"])]
+    np.testing.assert_array_equal(np.asarray(held)[unchanged], np.asarray(tilted)[unchanged])
+
+
+def test_trunk_search_with_the_hips_and_a_held_torso_never_scores_worse(example_tracker, example_gt_poses, example_obs):
+    """The two trunk-search options of RESULTS §20 together (`trunk_refine="hips"`, `trunk_torso="held"`): from a
+    pelvis turned 15° about its own vertical axis under a still torso (the hips moved ~23 mm each, the legs
+    with them), the search's fitness on its scored segments (trunk, upper arms, thighs) is no worse than the
+    start's, and it brings the hips back towards the truth; from the truth it scores no worse than the truth."""
+    from apsojax.body import SEGMENT_NAMES, fk
+    from apsojax.fitness import coverage, swarm_fitness
+    from apsojax.keypose import hold_torso
+    from apsojax.track import _trunk_segments, trunk_search
+
+    tr = example_tracker
+    cfg = dataclasses.replace(tr.config, trunk_refine="hips", trunk_torso="held")
+    scored = _trunk_segments(tr.hierarchy, hips=True)
+    assert {SEGMENT_NAMES[i] for i in scored} >= {"pelvis", "torso", "lupperleg", "rupperleg", "lupperarm"}
+    truth = jnp.asarray(example_gt_poses[3])
+    c, s_ = np.cos(np.deg2rad(15.0)), np.sin(np.deg2rad(15.0))
+    yaw = jnp.asarray([[c, -s_, 0], [s_, c, 0], [0, 0, 1]], jnp.float32)
+    a, b, g = _zyx_angles((tr.body.base @ tr.body.rest[0]).T @ fk(tr.body, truth)[0][0] @ yaw)
+    pel = jnp.asarray([DOF_INDEX[d] for d in ("alpha1", "beta1", "gamma1")])
+    turned = hold_torso(tr.body, truth, truth.at[pel].set(jnp.stack([a, b, g])))
+    problem = tr.problem(example_obs[3])
+    params = eqx.tree_at(lambda p: p.trunk_inertia, tr.params, jnp.float32(2.0))
+    search = eqx.filter_jit(trunk_search)
+    key = __import__("jax").random.PRNGKey(0)
+    w = jnp.zeros(len(SEGMENT_NAMES), jnp.float32).at[jnp.asarray(scored)].set(1.0)
+
+    def fit(p, at):
+        cov = coverage(tr.model, tr.cameras, example_obs[3], at, w <= 0)
+        return float(swarm_fitness(tr.model, tr.cameras, example_obs[3], p[None], w, tr.config.fitness, cov)[0])
+
+    hips = lambda p: np.asarray(joint_positions(tr.body, p))[[9, 12]]  # noqa: E731
+    moved = np.linalg.norm(hips(turned) - hips(truth), axis=1)
+    assert np.all(moved > 15.0), moved
+    out, evals = search(problem, params, cfg, turned, key)
+    assert int(evals) > tr.config.n_particles
+    assert fit(out, turned) <= fit(turned, turned) + 1e-6
+    back = np.linalg.norm(hips(out) - hips(truth), axis=1)
+    assert back.mean() < 0.85 * moved.mean(), (back, moved)  # measured: 24 -> 18 mm
+    same, _ = search(problem, params, cfg, truth, key)
+    assert fit(same, truth) <= fit(truth, truth) + 1e-6
