@@ -126,6 +126,8 @@ class TrackerConfig:
       torso), plus each particle's own torso move. Not the default: with ``"hips"`` it is better on 11 of 14
       suite sequences (walks, jog, run by 1-3 mm), worse on a kick (+11 mm) and flat over the suite (RESULTS
       §20).
+    - `body_refine`: after each pass's hierarchy (and trunk search), every DOF searched once more together on the
+      whole body (`body_search`, `body_particles` particles; ours, off by default: RESULTS §20.4).
     - `fitness`: the kernel's `FitnessConfig`.
     - `max_iterations`: static cap on PSO moves per search (the schedule stops at 60 for A = 2); a search it
       cuts short is recorded (`FrameRecord.result`).
@@ -148,6 +150,8 @@ class TrackerConfig:
     keypoint_pose: bool = True
     trunk_refine: Literal["none", "whole", "placed", "hips"] = "placed"
     trunk_torso: Literal["free", "held"] = "free"
+    body_refine: bool = False
+    body_particles: int = dataclasses.field(default=20, metadata={"ge": 2, "le": 100_000})
     fitness: FitnessConfig = FitnessConfig()
     max_iterations: int = dataclasses.field(default=200, metadata={"ge": 1, "le": 100_000})
     partial: bool = True
@@ -169,7 +173,7 @@ class TrackerConfig:
             raise ValueError(f"trunk_torso must be 'free' or 'held', got {self.trunk_torso!r}")
         if self.anchor not in ("none", "centroid", "torso"):
             raise ValueError(f"anchor must be 'none', 'centroid' or 'torso', got {self.anchor!r}")
-        if self.n_particles < 2 or self.flat_particles < 2:
+        if self.n_particles < 2 or self.flat_particles < 2 or self.body_particles < 2:
             raise ValueError("a swarm needs at least 2 particles")
         if self.max_iterations < 1:
             raise ValueError(f"max_iterations must be >= 1, got {self.max_iterations}")
@@ -652,6 +656,25 @@ def trunk_search(
     return new, sol.n_evaluations
 
 
+def body_search(
+    problem: Problem, params: TrackerParams, config: TrackerConfig, pose, key: PRNGKeyArray
+) -> tuple[Float[Array, " 31"], Int[Array, ""]]:
+    """Every DOF searched once more together, scored on the whole body (``body_refine``; not in the paper): one
+    PSO of ``body_particles`` over the 31 DOFs from ``pose`` (particle 0), box the hierarchy's A = 2 box ×
+    ``trunk_inertia`` / 2. The coupled moves no single step makes (RESULTS §20: the whole-body searches, APF and
+    flat PSO, hold the punches and kicks the hierarchies lose). Returns the pose and the evaluations."""
+    m, cams, obs, hier = problem.model, problem.cameras, problem.observations, problem.hierarchy
+    body = m.body
+    A = params.trunk_inertia
+    box = dof_half_ranges(hier) * params.range_scale * (A / 2.0)
+    reach = jnp.where(box > 0, params.bound_factor * box, 0.0)
+    bounds = pso.Bounds(jnp.maximum(body.lower, pose - reach), jnp.minimum(body.upper, pose + reach))
+    fn = lambda X, _: swarm_fitness(m, cams, obs, X, None, config.fitness)  # noqa: E731
+    swarm = pso.init_swarm(key, pose, box, bounds, config.body_particles, include_centre=True)
+    sol = pso.minimise(fn, pso.PSO(params.pso.with_inertia(A), config.max_iterations), swarm, bounds)
+    return sol.x, sol.n_evaluations
+
+
 class _Pass(NamedTuple):
     """The carry of the passes loop (pass 0: the frame's search; pass 1: the recovery search)."""
 
@@ -808,6 +831,9 @@ def track_frame(
         trunk_evals = jnp.int32(0)
         if trunk_on:
             pose, trunk_evals = trunk_search(problem, params, config, pose, jax.random.fold_in(k_frame, 999 + c.i))
+        if config.body_refine:
+            pose, body_evals = body_search(problem, params, config, pose, jax.random.fold_in(k_frame, 1999 + c.i))
+            trunk_evals = trunk_evals + body_evals
         f = whole(pose[None])[0]
         z = jnp.where(seen, (f - mem.fitness.mean) / f_dev, 0.0)
         tested = state.frame >= params.lost_warmup

@@ -287,3 +287,35 @@ def test_trunk_search_with_the_hips_and_a_held_torso_never_scores_worse(example_
     assert back.mean() < 0.85 * moved.mean(), (back, moved)  # measured: 24 -> 18 mm
     same, _ = search(problem, params, cfg, truth, key)
     assert fit(same, truth) <= fit(truth, truth) + 1e-6
+
+
+def test_body_search_refines_every_dof_on_the_whole_body_and_never_scores_worse(
+    example_tracker, example_gt_poses, example_obs
+):
+    """`apsojax.track.body_search` (``tracker.body_refine``, RESULTS §20.4): from the example's frame-3 truth with
+    an arm, a leg and the root moved together (a coupled error no single Table 2 step undoes), the whole-body
+    PSO over all 31 DOFs scores better than the start and comes closer to the truth; from the truth it scores no
+    worse than the truth; it counts its evaluations (20 particles)."""
+    from apsojax.fitness import swarm_fitness
+    from apsojax.track import body_search
+
+    tr = example_tracker
+    cfg = dataclasses.replace(tr.config, body_refine=True)
+    truth = jnp.asarray(example_gt_poses[3])
+    moved = {"rx": 20.0, "beta4": np.deg2rad(12.0), "alpha4": np.deg2rad(8.0), "beta12": np.deg2rad(-10.0)}
+    start = truth
+    for d, v in moved.items():
+        start = start.at[DOF_INDEX[d]].add(v)
+    problem = tr.problem(example_obs[3])
+    params = tr.params  # the default box: trunk_inertia 0.5, a quarter of Table 2's A = 2 box
+    search = eqx.filter_jit(body_search)
+    key = __import__("jax").random.PRNGKey(0)
+    fit = lambda p: float(swarm_fitness(tr.model, tr.cameras, example_obs[3], p[None], None, tr.config.fitness)[0])  # noqa: E731
+    J = lambda p: np.asarray(joint_positions(tr.body, p))  # noqa: E731
+    err = lambda p: float(np.linalg.norm(J(p) - J(truth), axis=1).mean())  # noqa: E731
+    out, evals = search(problem, params, cfg, start, key)
+    assert int(evals) > 20 and int(evals) % 20 == 0
+    assert fit(out) < fit(start) - 0.005
+    assert err(out) < err(start), (err(out), err(start))
+    same, _ = search(problem, params, cfg, truth, key)
+    assert fit(same) <= fit(truth) + 1e-6

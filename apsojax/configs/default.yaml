@@ -19,6 +19,8 @@ tracker:                      # static choices: changing one recompiles the fram
   keypoint_pose: true         # frames with 2D keypoints: start from the pose they triangulate to where it fits better, and try it in the recovery (ours; apsojax/keypose.py)
   trunk_refine: placed        # after each pass: the trunk's 8 DOFs searched once more, limbs held in the world: placed (scored as the trunk steps; ours) | hips (and the thighs) | whole | none (Table 2 alone)
   trunk_torso: free           # the trunk search's torso: free (its DOFs searched as they are) | held (the pelvis turns under a torso kept in the world, plus the torso's own move; ours; with trunk_refine hips: walks 1-3 mm better, a kick 11 mm worse, RESULTS §20)
+  body_refine: false          # after each pass: all 31 DOFs searched once more together on the whole body (ours; off: RESULTS §20.4 measured it on the suite)
+  body_particles: 20          # body_refine: its swarm size (box: the A = 2 box x hpso.trunk_inertia / 2; 20 x 33 moves: ~680 evaluations a pass)
   max_iterations: 200         # static cap on PSO moves per search (ours; the schedule itself stops at 60 for A = 2)
   partial: true               # evaluate per particle only the segments a step moves (same values, ~2.5x faster; 2d sampler)
   apf_layers: 10              # apf: annealing layers per frame (ours: 10 x 732 particles = HPSO's 7320 evaluations per frame)
