@@ -591,6 +591,15 @@ def _trunk_segments(hier: Hierarchy, hips: bool = False) -> tuple[int, ...]:
     return tuple(i for i, n in enumerate(SEGMENT_NAMES) if n in placed)
 
 
+def _refine_box(params: TrackerParams, half, lower, upper, x0) -> tuple[Float[Array, " D"], pso.Bounds]:
+    """The box of the searches after a pass (`trunk_search`, `body_search`): the hierarchy's A = 2 half-ranges
+    ``half`` × ``trunk_inertia`` / 2, and their bounds, the joint limits narrowed to `bound_factor` boxes around
+    ``x0`` (as a step's)."""
+    box = half * params.range_scale * (params.trunk_inertia / 2.0)
+    reach = jnp.where(box > 0, params.bound_factor * box, 0.0)
+    return box, pso.Bounds(jnp.maximum(lower, x0 - reach), jnp.minimum(upper, x0 + reach))
+
+
 def trunk_search(
     problem: Problem, params: TrackerParams, config: TrackerConfig, pose, key: PRNGKeyArray
 ) -> tuple[Float[Array, " 31"], Int[Array, ""]]:
@@ -612,12 +621,9 @@ def trunk_search(
     m, cams, obs, hier = problem.model, problem.cameras, problem.observations, problem.hierarchy
     body = m.body
     idx = jnp.asarray(TRUNK_DOFS, jnp.int32)
-    half = dof_half_ranges(hier)
     A = params.trunk_inertia
-    box = half[idx] * params.range_scale * (A / 2.0)
     x0 = pose[idx]
-    reach = jnp.where(box > 0, params.bound_factor * box, 0.0)
-    bounds = pso.Bounds(jnp.maximum(body.lower[idx], x0 - reach), jnp.minimum(body.upper[idx], x0 + reach))
+    box, bounds = _refine_box(params, dof_half_ranges(hier)[idx], body.lower[idx], body.upper[idx], x0)
     R_pose = fk(body, pose)[0]  # once for the swarm
     if config.trunk_torso == "held":
         # the pelvis turns under the torso: each particle's torso DOFs are the ones that keep the torso where it
@@ -666,9 +672,7 @@ def body_search(
     m, cams, obs, hier = problem.model, problem.cameras, problem.observations, problem.hierarchy
     body = m.body
     A = params.trunk_inertia
-    box = dof_half_ranges(hier) * params.range_scale * (A / 2.0)
-    reach = jnp.where(box > 0, params.bound_factor * box, 0.0)
-    bounds = pso.Bounds(jnp.maximum(body.lower, pose - reach), jnp.minimum(body.upper, pose + reach))
+    box, bounds = _refine_box(params, dof_half_ranges(hier), body.lower, body.upper, pose)
     fn = lambda X, _: swarm_fitness(m, cams, obs, X, None, config.fitness)  # noqa: E731
     swarm = pso.init_swarm(key, pose, box, bounds, config.body_particles, include_centre=True)
     sol = pso.minimise(fn, pso.PSO(params.pso.with_inertia(A), config.max_iterations), swarm, bounds)
@@ -828,12 +832,12 @@ def track_frame(
         levels = jnp.where(first, state.level, adaptive.TOP_LEVEL)
         scale = jnp.where(first | ~root_step, jnp.float32(1.0), params.recover_scale)
         pose, out = hierarchy_pass(start, levels, scale, c.i * 1000)
-        trunk_evals = jnp.int32(0)
+        refine_evals = jnp.int32(0)  # the trunk and whole-body searches after the hierarchy
         if trunk_on:
-            pose, trunk_evals = trunk_search(problem, params, config, pose, jax.random.fold_in(k_frame, 999 + c.i))
+            pose, refine_evals = trunk_search(problem, params, config, pose, jax.random.fold_in(k_frame, 999 + c.i))
         if config.body_refine:
             pose, body_evals = body_search(problem, params, config, pose, jax.random.fold_in(k_frame, 1999 + c.i))
-            trunk_evals = trunk_evals + body_evals
+            refine_evals = refine_evals + body_evals
         f = whole(pose[None])[0]
         z = jnp.where(seen, (f - mem.fitness.mean) / f_dev, 0.0)
         tested = state.frame >= params.lost_warmup
@@ -842,7 +846,7 @@ def track_frame(
         pick = lambda new, old: jnp.where(better, new, old)  # noqa: E731
         best_f = pick(f, c.f)
         n_hyp = hyp.shape[0] - 1 + kp_ok.astype(jnp.int32) if use_kp else hyp.shape[0]
-        evals = jnp.sum(out.evaluations) + trunk_evals + 1 + jnp.where(first, kp_evals, n_hyp)
+        evals = jnp.sum(out.evaluations) + refine_evals + 1 + jnp.where(first, kp_evals, n_hyp)
         return _Pass(
             c.i + 1,
             pick(pose, c.pose),
