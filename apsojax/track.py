@@ -127,22 +127,25 @@ class TrackerConfig:
       suite sequences (walks, jog, run by 1-3 mm), worse on a kick (+11 mm) and flat over the suite (RESULTS
       §20).
     - `body_refine`: after each pass's hierarchy (and trunk search), every DOF searched once more together on the
-      whole body (`body_search`, `body_particles` particles; ours, off by default: RESULTS §20.4).
+      whole body (`body_search`, `body_particles` particles; ours, not in the paper: RESULTS §20.4, §21). On by
+      default for every hierarchy of more than one step (a flat hierarchy's one search is that search already);
+      ``False`` (or `hpso_paper`'s settings) for the paper's algorithm.
     - `fitness`: the kernel's `FitnessConfig`.
     - `max_iterations`: static cap on PSO moves per search (the schedule stops at 60 for A = 2); a search it
       cuts short is recorded (`FrameRecord.result`).
     - `partial`: evaluate per particle only the segments a step moves (the rest of the scored body is a
       constant for the step, evaluated once at its start; same values up to float rounding). 2d sampler and
       hierarchies of more than one step only; otherwise every scored segment is evaluated.
-    - `apf_layers`, `apf_particles`: the APF's annealing layers and particles per layer (10 × 732: HPSO's
+    - `apf_layers`, `apf_particles`: the APF's annealing layers and particles per layer (10 × 834: HPSO's
       evaluations per frame); `apf_estimate`: its estimate, ``"mean"`` (weighted, Balan et al.) or ``"best"``;
       `apf_noise`: its diffusion, ``"schedule"`` (σ₀ α^{m/2}) or ``"particles"`` (α × the particles' covariance).
     """
 
     method: Literal["apso", "hpso", "pso", "apf"] = "apso"
     n_particles: int = dataclasses.field(default=10, metadata={"ge": 2, "le": 100_000})
-    # 120: HPSO's 7320 evaluations a frame
-    flat_particles: int = dataclasses.field(default=120, metadata={"ge": 2, "le": 100_000})
+    # 131: HPSO's 8341 evaluations a frame (12 x 10 x 61, trunk and whole-body searches 10 x 34 + 20 x 34, + 1):
+    # 131 x 61 + the flat search's own trunk search 10 x 34 + 1 = 8332
+    flat_particles: int = dataclasses.field(default=131, metadata={"ge": 2, "le": 100_000})
     scoring: Literal["placed", "whole"] = "placed"
     predict: Literal["none", "velocity", "damped", "ar"] = "none"
     anchor: Literal["none", "centroid", "torso"] = "centroid"
@@ -150,13 +153,13 @@ class TrackerConfig:
     keypoint_pose: bool = True
     trunk_refine: Literal["none", "whole", "placed", "hips"] = "placed"
     trunk_torso: Literal["free", "held"] = "free"
-    body_refine: bool = False
+    body_refine: bool = True
     body_particles: int = dataclasses.field(default=20, metadata={"ge": 2, "le": 100_000})
     fitness: FitnessConfig = FitnessConfig()
     max_iterations: int = dataclasses.field(default=200, metadata={"ge": 1, "le": 100_000})
     partial: bool = True
     apf_layers: int = dataclasses.field(default=10, metadata={"ge": 1, "le": 1000})
-    apf_particles: int = dataclasses.field(default=732, metadata={"ge": 2, "le": 1_000_000})
+    apf_particles: int = dataclasses.field(default=834, metadata={"ge": 2, "le": 1_000_000})
     apf_estimate: Literal["mean", "best"] = "mean"
     apf_noise: Literal["schedule", "particles"] = "particles"
 
@@ -804,6 +807,7 @@ def track_frame(
     kp_hyp, kp_ok, start0, kp_evals = _keypoint_start(problem, config, centre)
     use_kp = config.keypoint_pose and obs.keypoints is not None  # static: off, the program is the one before
     trunk_on = config.trunk_refine != "none" and _last_trunk_step(hier) is not None  # static
+    body_on = config.body_refine and hier.n_steps > 1  # static: a flat hierarchy already searches the whole body
 
     def one_pass(c: _Pass) -> _Pass:
         first = c.i == 0
@@ -835,7 +839,7 @@ def track_frame(
         refine_evals = jnp.int32(0)  # the trunk and whole-body searches after the hierarchy
         if trunk_on:
             pose, refine_evals = trunk_search(problem, params, config, pose, jax.random.fold_in(k_frame, 999 + c.i))
-        if config.body_refine:
+        if body_on:
             pose, body_evals = body_search(problem, params, config, pose, jax.random.fold_in(k_frame, 1999 + c.i))
             refine_evals = refine_evals + body_evals
         f = whole(pose[None])[0]

@@ -19,8 +19,9 @@ per-frame error to `--json` (default: beside `--out`, `.json`).
 # NOTE: the variants are data (`VARIANTS`: name -> `RunConfig` overrides, dotted keys as in a config YAML, on top
 # of `--config`), so a new method or rule is one line there or a `--variant NAME KEY=VALUE ...` on the command
 # line. `apso_6.2` and `hpso_paper` are the paper's methods (the bundled §6.2 thresholds, derived from the example
-# walk's ground truth and reused everywhere as the paper reuses the Lee walk's; no root anchor, box growth or
-# recovery); `apso` and `hpso` are the library's defaults.
+# walk's ground truth and reused everywhere as the paper reuses the Lee walk's; no root anchor, box growth,
+# recovery, trunk or whole-body search; the steps still score the segments placed so far, `tracker.scoring`'s
+# default, not the paper's whole body); `apso` and `hpso` are the library's defaults.
 """
 
 from __future__ import annotations
@@ -54,7 +55,15 @@ LEAD_IN = 10  # frames before a `peak_in` window's fastest frame
 EXAMPLE_MASKS = Path("/work/shared/data/example_walk_truth/silhouettes")
 
 # name -> RunConfig overrides (dotted keys of a config YAML). One line per variant.
-_PAPER = {"tracker.anchor": "none", "tracker.recover": False, "hpso.box_growth": 0.0}  # no extras of ours
+# no extras of ours: no root anchor, recovery, box growth, trunk or whole-body search (before session 12 the
+# trunk search, on by default since session 8, stayed on in these two variants)
+_PAPER = {
+    "tracker.anchor": "none",
+    "tracker.recover": False,
+    "hpso.box_growth": 0.0,
+    "tracker.trunk_refine": "none",
+    "tracker.body_refine": False,
+}
 VARIANTS: dict[str, dict] = {
     "hpso": {"tracker.method": "hpso"},  # Table 2, A = 2, with the library's defaults (anchor, growth, recovery)
     "hpso_paper": {"tracker.method": "hpso", **_PAPER},  # §5 as the paper has it

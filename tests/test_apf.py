@@ -137,4 +137,5 @@ def test_apf_configuration():
     cfg = load_config(None, {"tracker.method": "apf", "apf.survival": 0.3, "apf.spread": 0.2})
     p = cfg.params(12)
     assert float(p.apf_survival) == pytest.approx(0.3) and float(p.apf_spread) == pytest.approx(0.2)
-    assert cfg.tracking.apf_layers * cfg.tracking.apf_particles == 12 * 10 * 61  # HPSO's evaluations per frame
+    # HPSO's evaluations per frame: the hierarchy, the trunk and the whole-body searches
+    assert cfg.tracking.apf_layers * cfg.tracking.apf_particles == 12 * 10 * 61 + 10 * 34 + 20 * 34

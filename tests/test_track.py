@@ -22,6 +22,7 @@ TINY_FIT = FitnessConfig(silhouette="paper", surface_points=100, edge_points=100
 N = 4  # particles
 STEPS = 12
 TRUNK = N * 34  # the trunk search after the hierarchy (tracker.trunk_refine; A = 0.5: 33 moves + the initial swarm)
+BODY = 20 * 34  # the whole-body search after it (tracker.body_refine, body_particles 20; A = 0.5 too)
 
 
 def _tracker(seq, method, **kw):
@@ -56,7 +57,7 @@ def test_hpso_counts_and_one_compilation_for_many_frames(example_seq, frames):
         other.step(other.init(pose0, 2, 1), obs[1])
     assert first == 1 and frame_compiles(counts) == 1
     np.testing.assert_array_equal(np.asarray(rec.result), 0)  # 61 moves allowed: no search was cut short
-    np.testing.assert_array_equal(np.asarray(rec.evaluations), STEPS * N * 61 + TRUNK + 1)  # 60 moves + initial swarm
+    np.testing.assert_array_equal(np.asarray(rec.evaluations), STEPS * N * 61 + TRUNK + BODY + 1)  # 60 moves + initial swarm
     assert np.all(np.asarray(rec.start_level) == 2) and np.all(np.asarray(rec.repeats) == 0)
     assert np.all(np.isfinite(np.asarray(rec.joints)))
     assert rec.joints.shape == (2, 15, 3) and rec.pose.shape == (2, 31)
@@ -94,19 +95,19 @@ def test_apso_state_machine_repeats_and_counts(example_seq, frames):
     s, rec = never.step(never.init(pose0, 2, 0), obs[1])
     np.testing.assert_array_equal(np.asarray(rec.start_level[0]), 0)
     np.testing.assert_array_equal(np.asarray(rec.repeats[0]), 2)
-    assert int(rec.evaluations[0]) == STEPS * N * ((33 + 1) + (50 + 1) + (60 + 1)) + TRUNK + 1
+    assert int(rec.evaluations[0]) == STEPS * N * ((33 + 1) + (50 + 1) + (60 + 1)) + TRUNK + BODY + 1
     np.testing.assert_array_equal(np.asarray(s.level[0]), 2)
     s, rec = never.step(s, obs[2])
     np.testing.assert_array_equal(np.asarray(rec.start_level[0]), 2)
     np.testing.assert_array_equal(np.asarray(rec.repeats[0]), 0)  # already at the top: no repeat
-    assert int(rec.evaluations[0]) == STEPS * N * 61 + TRUNK + 1
+    assert int(rec.evaluations[0]) == STEPS * N * 61 + TRUNK + BODY + 1
     # every quality is good: no repeats, the next frame starts at w0 (same compiled program: params are arrays)
     with count_compiles() as counts:
         always = Tracker(never.cameras, never.dims, never.config, params=_params(-10.0))
         s, rec = always.step(always.init(pose0, 2, 0), obs[1])
     assert frame_compiles(counts) == 0
     np.testing.assert_array_equal(np.asarray(rec.repeats[0]), 0)
-    assert int(rec.evaluations[0]) == STEPS * N * 34 + TRUNK + 1
+    assert int(rec.evaluations[0]) == STEPS * N * 34 + TRUNK + BODY + 1
     np.testing.assert_array_equal(np.asarray(s.level[0]), 0)
     # the escape search (apso.escape_scale > 1): a step still not good after w2 is searched once more, at w2
     # with a wider box (60 moves); the same program (an array parameter), and the next frame still at w2
@@ -116,7 +117,7 @@ def test_apso_state_machine_repeats_and_counts(example_seq, frames):
         s, rec = escape.step(escape.init(pose0, 2, 0), obs[1])
     assert frame_compiles(counts) == 0
     np.testing.assert_array_equal(np.asarray(rec.repeats[0]), 3)
-    assert int(rec.evaluations[0]) == STEPS * N * ((33 + 1) + (50 + 1) + 2 * (60 + 1)) + TRUNK + 1
+    assert int(rec.evaluations[0]) == STEPS * N * ((33 + 1) + (50 + 1) + 2 * (60 + 1)) + TRUNK + BODY + 1
     np.testing.assert_array_equal(np.asarray(s.level[0]), 2)
 
 
@@ -138,7 +139,7 @@ def test_apso_uses_fewer_evaluations_than_hpso_with_derived_thresholds(example_s
         q, lvl = np.asarray(rec.quality), np.asarray(s.level)
         # Fig. 2 applied to the step qualities the frame reports
         np.testing.assert_array_equal(lvl, np.where(q >= th.tau1, 0, np.where(q >= th.tau0, 1, 2)))
-    assert np.mean(ev) < STEPS * N * 61 + TRUNK + 1
+    assert np.mean(ev) < STEPS * N * 61 + TRUNK + BODY + 1
 
 
 def test_flat_pso_baseline(example_seq, frames):
@@ -146,7 +147,7 @@ def test_flat_pso_baseline(example_seq, frames):
     tr = _tracker(example_seq, "pso")
     assert tr.hierarchy.n_steps == 1 and tr.hierarchy.max_dofs == 31
     _, rec = tr.step(tr.init(pose0, 1, 0), obs[1])
-    assert int(rec.evaluations[0]) == 120 * 61 + TRUNK + 1  # the trunk search: the steps' N particles
+    assert int(rec.evaluations[0]) == 131 * 61 + TRUNK + 1  # the trunk search (the steps' N particles), no body search
     assert np.all(np.isfinite(np.asarray(rec.pose)))
 
 
@@ -202,7 +203,8 @@ def test_a_search_cut_short_shows_in_the_record(example_seq, frames):
     from apsojax.pso import RESULTS
 
     np.testing.assert_array_equal(np.asarray(rec.result), RESULTS.max_iterations_reached)
-    assert int(rec.evaluations[0]) == (STEPS + 1) * N * 21 + 1  # the trunk search's 33 moves are cut to 20 too
+    # the trunk and whole-body searches' 33 moves are cut to 20 too
+    assert int(rec.evaluations[0]) == (STEPS + 1) * N * 21 + 20 * 21 + 1
 
 
 def _jump(states, dx):
@@ -244,7 +246,7 @@ def test_lost_track_is_detected_and_re_acquired_after_a_300_mm_jump(example_seq,
         assert np.any(back) and np.all(err[-1][back] < 60.0)
         # a recovery pass costs a bounded extra: one more A = 2 pass and the hypotheses
         ev = np.asarray(recs[0].evaluations)
-        np.testing.assert_array_equal(ev, 2 * (STEPS * N * 61 + TRUNK + 1) + 9)
+        np.testing.assert_array_equal(ev, 2 * (STEPS * N * 61 + TRUNK + BODY + 1) + 9)
         hpso.params = eqx.tree_at(lambda p: p.lost_k, hpso.params, jnp.float32(jnp.inf))
         blind, recs = run(hpso)
         assert not np.any([np.asarray(r.lost) for r in recs])
@@ -357,7 +359,8 @@ def test_velocity_hypothesis_widens_the_bounds_to_reach_it():
 
 def test_velocity_particle_follows_motion_faster_than_the_box(example_seq, example_gt_poses):
     """The body moved 150 mm along x in the last frame and moves on as fast: with boxes of 20 mm (range_scale
-    0.2, bounds 40 mm) the search alone stays > 100 mm behind; the velocity particle (gain 1, the same program)
+    0.2, bounds 40 mm) the search alone stays > 80 mm behind (> 100 mm before the whole-body search after each
+    pass, whose own bounds add a few cm of reach: 96-107 mm); the velocity particle (gain 1, the same program)
     puts the estimate on the body."""
     import equinox as eqx
 
@@ -380,5 +383,5 @@ def test_velocity_particle_follows_motion_faster_than_the_box(example_seq, examp
             tr.params = TP.create(range_scale=0.2, lost_k=float("inf"), velocity_gain=g)
             _, rec = tr.step(s0, obs)
             err[g] = np.linalg.norm(np.asarray(rec.joints)[:, 0] - truth[0], axis=-1)  # the pelvis, per trial
-    assert np.all(err[0.0] > 100.0) and np.all(err[1.0] < 40.0), err
+    assert np.all(err[0.0] > 80.0) and np.all(err[1.0] < 40.0), err
     assert frame_compiles(counts) <= 1
