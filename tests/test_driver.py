@@ -53,7 +53,8 @@ def test_a_four_step_hierarchy_tracks_the_example_end_to_end(example_seq, exampl
         )
     res = runs[True]
     assert res.quality.shape == (2, 4, 4) and res.result.shape == (2, 4, 4)
-    np.testing.assert_array_equal(res.evaluations, 4 * 10 * 61 + 10 * 34 + 20 * 34 + 1)  # + trunk, body search (A = 0.5)
+    # + the trunk and whole-body searches (A = 0.5)
+    np.testing.assert_array_equal(res.evaluations, 4 * 10 * 61 + 10 * 34 + 20 * 34 + 1)
     np.testing.assert_array_equal(res.result, 0)
     # partial evaluation follows the user's steps: the same search as evaluating every scored segment. The two
     # programs' fitness values agree to float rounding (tests/test_partial.py checks the values themselves);

@@ -57,7 +57,8 @@ def test_hpso_counts_and_one_compilation_for_many_frames(example_seq, frames):
         other.step(other.init(pose0, 2, 1), obs[1])
     assert first == 1 and frame_compiles(counts) == 1
     np.testing.assert_array_equal(np.asarray(rec.result), 0)  # 61 moves allowed: no search was cut short
-    np.testing.assert_array_equal(np.asarray(rec.evaluations), STEPS * N * 61 + TRUNK + BODY + 1)  # 60 moves + initial swarm
+    # 60 moves + initial swarm per step
+    np.testing.assert_array_equal(np.asarray(rec.evaluations), STEPS * N * 61 + TRUNK + BODY + 1)
     assert np.all(np.asarray(rec.start_level) == 2) and np.all(np.asarray(rec.repeats) == 0)
     assert np.all(np.isfinite(np.asarray(rec.joints)))
     assert rec.joints.shape == (2, 15, 3) and rec.pose.shape == (2, 31)
