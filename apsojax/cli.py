@@ -1349,13 +1349,17 @@ def main(argv: list[str] | None = None) -> int:
         )
         return 2
     from .observe import LostViewWarning
+    from .runguard import finish_overwrite
 
     enable_compilation_cache()
+    ok = False
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("always", LostViewWarning)  # every lost view, as a line of its own
             warnings.showwarning = _show_warning
-            return int(args.func(args) or 0)
+            code = int(args.func(args) or 0)
+            ok = code == 0
+            return code
     except CLIError as e:
         if args.debug and e.__cause__ is not None:
             raise
@@ -1379,6 +1383,13 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 1
+    finally:
+        # --overwrite: the earlier output is removed only now, or put back if nothing new was written
+        for folder in finish_overwrite(ok):
+            print(
+                f"apsojax: note: {folder}: nothing new was written; the earlier output is left as it was",
+                file=sys.stderr,
+            )
 
 
 if __name__ == "__main__":

@@ -143,13 +143,44 @@ def _status(folder: Path) -> tuple[str, dict]:
         return "", info
 
 
-def _remove(folder: Path, names: Iterable[str]) -> None:
+# --overwrite's earlier output, moved aside (not removed) when the folder is checked: the command may still fail
+# on an input it reads later (a --frames range, a config key, a missing pose file), and then the earlier output
+# must still be there. `finish_overwrite` removes it once the command has succeeded or has started writing.
+# (folder, stash folder, the names and globs the new output uses)
+_STASHED: list[tuple[Path, Path, tuple[str, ...], tuple[str, ...]]] = []
+STASH_PREFIX = ".apsojax-replaced-"
+
+
+def _stash(folder: Path, names: Iterable[str], writes: Iterable[str], patterns: Iterable[str]) -> None:
+    """Move ``names`` (and their ``.tmp`` siblings) of ``folder`` into a hidden folder beside them (renames on one
+    file system: nothing is copied), to be removed or put back by `finish_overwrite`."""
+    stash = folder / f"{STASH_PREFIX}{os.getpid()}"
+    if stash.exists():
+        shutil.rmtree(stash)
+    stash.mkdir()
     for name in names:
         for p in (folder / name, folder / (name + ".tmp")):
-            if p.is_dir() and not p.is_symlink():
-                shutil.rmtree(p)
-            elif p.exists() or p.is_symlink():
-                p.unlink()
+            if p.exists() or p.is_symlink():
+                p.rename(stash / p.name)
+    _STASHED.append((folder, stash, tuple(writes), tuple(patterns)))
+
+
+def finish_overwrite(ok: bool) -> list[Path]:
+    """End what ``--overwrite`` started: after a command that succeeded, or that failed after it began writing
+    its new output, the earlier output is removed; after one that failed before writing anything, it is moved
+    back. Returns the folders whose earlier output was put back."""
+    restored = []
+    while _STASHED:
+        folder, stash, writes, patterns = _STASHED.pop()
+        started = any((folder / n).exists() or (folder / (n + ".tmp")).exists() for n in writes)
+        started = started or any(True for pat in patterns for _ in folder.glob(pat))
+        if not ok and not started and stash.is_dir():
+            for p in stash.iterdir():
+                if not (folder / p.name).exists():
+                    p.rename(folder / p.name)
+            restored.append(folder)
+        shutil.rmtree(stash, ignore_errors=True)
+    return restored
 
 
 def check_out_dir(
@@ -204,7 +235,9 @@ def check_out_dir(
                     f"{flag} {out}: holds {desc}; add --overwrite to replace it, or choose another folder"
                 )
             _check_writable(flag, out, folder=True)
-            _remove(target, [n for n in writes if n in present] + [n for n in present if n not in writes])
+            # moved aside, removed once the command succeeds or starts writing (`finish_overwrite`)
+            names = [n for n in writes if n in present] + [n for n in present if n not in writes]
+            _stash(target, names, writes, patterns)
             return
     _check_writable(flag, out, folder=True)
 

@@ -33,6 +33,7 @@ import pytest
 import yaml
 
 from apsojax.cli import main
+from apsojax.runguard import STASH_PREFIX, finish_overwrite
 
 N = 3  # frames of the small sequence
 CAMS = ("cam0", "cam1", "cam2", "cam3")
@@ -1532,9 +1533,38 @@ def test_overwrite_replaces_a_run_and_keeps_nothing_of_it(env: Env):
         check_out_dir(env.run, [env.S], overwrite=False)
     assert (env.run / "joints.npy").is_file()
     check_out_dir(env.run, [env.S], overwrite=True)
+    # moved aside until the command ends (finish_overwrite): removed once it succeeded
+    assert sorted(p.name for p in env.run.iterdir() if not p.name.startswith(STASH_PREFIX)) == ["notes.txt"]
+    assert finish_overwrite(True) == []
     assert sorted(p.name for p in env.run.iterdir()) == ["notes.txt"]
     check_out_dir(env.T / "new" / "deeper", [env.S], overwrite=False)  # a new folder is fine, and not created
     assert not (env.T / "new").exists()
+
+
+def test_overwrite_keeps_the_earlier_run_when_the_command_fails_before_writing(env: Env, capfd):
+    """--overwrite with an input that fails after --out was checked (a --frames range beyond the sequence, an
+    unknown config key, a missing --init-pose file): the earlier run is left exactly as it was, and the user is
+    told. Once the new run has started writing, a failure leaves the new run (resumable), not a mix of the two."""
+    from apsojax.runguard import check_out_dir
+
+    before = {p.relative_to(env.run): p.read_bytes() for p in env.run.rglob("*") if p.is_file()}
+    (env.T / "typo.yaml").write_text("tracker: {n_particle: 10}\n")
+    for extra in (
+        ["--frames", "0:99"],
+        ["--config", str(env.T / "typo.yaml")],
+        ["--init-pose", str(env.T / "missing.npy")],
+    ):
+        argv = ["track", str(env.S), "--out", str(env.run), "--config", str(env.tiny), "--frames", f"0:{N}"]
+        assert main([*argv, "--init-pose", str(env.pose), "--overwrite", *extra]) != 0
+        err = capfd.readouterr().err
+        assert "apsojax: error:" in err and "the earlier output is left as it was" in err, err
+        after = {p.relative_to(env.run): p.read_bytes() for p in env.run.rglob("*") if p.is_file()}
+        assert after == before, extra
+    # the new output begun: the earlier run is not put back beside it
+    check_out_dir(env.run, [env.S], overwrite=True)
+    (env.run / "summary.json").write_text("{}")
+    assert finish_overwrite(False) == []
+    assert sorted(p.name for p in env.run.iterdir()) == ["summary.json"]
 
 
 def test_out_is_checked_before_any_work(env: Env, capfd, monkeypatch):
