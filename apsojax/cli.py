@@ -501,6 +501,7 @@ def _resume(args, seq, cfg, start: int, stop: int, out: Path):
     for name in ("body.yaml", "initial_pose.npy"):
         if not (out / name).is_file():
             raise CLIError(f"{out / name}: missing; the run cannot be resumed (start it again without --resume)")
+    _check_resumed_records(out, run.result, start, stop)
     dims = BodyDims.from_yaml(out / "body.yaml")
     pose0 = np.load(out / "initial_pose.npy", allow_pickle=False)
     if pose0.shape != (31,) or not np.all(np.isfinite(pose0)):
@@ -525,6 +526,40 @@ def _resume(args, seq, cfg, start: int, stop: int, out: Path):
             raise CLIError(_one_line(e)) from e
         tracker.keypoint_source = folder
     return tracker, pose0, str(info.get("initial_pose", "")), dims, run
+
+
+def _check_resumed_records(out: Path, result, start: int, stop: int) -> None:
+    """What a resumed run continues from must be what a run writes: its frames start+1, start+2, ... in order,
+    finite poses, joints and running statistics, inertia levels 0..2 (a damaged or edited folder would be
+    tracked on from a NaN pose and the run marked complete); CLIError naming the file."""
+    import numpy as np
+
+    from .adaptive import TOP_LEVEL
+    from .results import _file
+
+    k = len(result.frames)
+    if k == 0:
+        return
+    want = np.arange(start + 1, start + 1 + k)
+    if k > stop - start - 1 or not np.array_equal(np.asarray(result.frames), want):
+        raise CLIError(
+            f"{_file(out, 'frames')}: the frames recorded are not {start + 1}..{start + k} in order; the run "
+            "folder is damaged and cannot be resumed (start it again with --overwrite)"
+        )
+    for field in ("poses", "joints", "memory"):
+        a = np.asarray(getattr(result, field))
+        if not np.all(np.isfinite(a)):
+            t, f = np.argwhere((~np.isfinite(a.reshape(a.shape[0], a.shape[1], -1))).any(-1))[0]
+            raise CLIError(
+                f"{_file(out, field)}: non-finite values (trial {t}, frame {int(result.frames[f])}); the run folder "
+                "is damaged and cannot be resumed (start it again with --overwrite)"
+            )
+    lv = np.asarray(result.next_level)
+    if lv.size and (lv.min() < 0 or lv.max() > TOP_LEVEL):
+        raise CLIError(
+            f"{_file(out, 'next_level')}: inertia levels outside 0..{TOP_LEVEL} ({lv.min()}..{lv.max()}); the run "
+            "folder is damaged and cannot be resumed (start it again with --overwrite)"
+        )
 
 
 def _run_to_dir(args, seq, cfg, tracker, pose0, init_desc, dims, start, stop, out: Path | None, resumed=None):

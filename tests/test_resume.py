@@ -118,3 +118,41 @@ def test_a_run_that_tracked_with_keypoints_resumes_only_with_them(runs, example_
     added = _track(example_path, cfg, plain, "--resume", "--keypoints", str(other))
     assert added.returncode == 2 and "without keypoints" in added.stderr
     assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before  # nothing touched
+
+
+@pytest.mark.parametrize(
+    "damage, file, says",
+    [
+        ("nan_pose", "poses.npy", "non-finite values (trial 0, frame 1)"),
+        ("nan_memory", "records/memory.npy", "non-finite values"),
+        ("level", "records/next_level.npy", "inertia levels outside 0..2"),
+        ("frames", "records/frames.npy", "the frames recorded are not 1..3 in order"),
+    ],
+)
+def test_a_damaged_run_is_not_resumed(runs, example_path, tmp_path, damage, file, says):
+    """A run folder whose records were damaged or edited (found by a hostile review: a NaN pose was tracked on
+    from and the run marked complete, exit 0) is refused with one line naming the file, and left as it is."""
+    import shutil
+
+    d, cfg = runs
+    out = tmp_path / "damaged"
+    shutil.copytree(d / "ref", out)
+    info = json.loads((out / "summary.json").read_text())
+    info.update(status="interrupted: test", frames_written=3)
+    (out / "summary.json").write_text(json.dumps(info))
+    path = out / file
+    a = np.load(path)
+    if damage == "nan_pose":
+        a[0, 0, 5] = np.nan
+    elif damage == "nan_memory":
+        a[1, 2, 0] = np.inf
+    elif damage == "level":
+        a[0, 1, 3] = -7
+    else:
+        a[:3] = [2, 1, 3]
+    np.save(path, a)
+    before = {p.name: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    r = _track(example_path, cfg, out, "--resume")
+    assert r.returncode == 1 and str(path) in r.stderr and says in r.stderr and "cannot be resumed" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert {p.name: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
