@@ -252,6 +252,9 @@ def calibrate_lengths(
     return LengthCalibration(out, scales, float(P[g, G]), Pm[g].astype(np.float32), f_before, float(Pf[g]))
 
 
+STATURE_MM = (500.0, 2800.0)  # the statures `resolve_body` accepts from ground-truth joints (BodyDims.height)
+
+
 def resolve_body(
     seq,
     *,
@@ -285,6 +288,14 @@ def resolve_body(
         except BodyError as e:
             gt_file = Path(seq.path) / "ground_truth" / "joints.npy"
             raise BodyError(f"{gt_file}: frame {frame}: cannot estimate the body from these joints: {e}") from e
+        # NOTE: a hostile review gave joints in metres (a 0.3 mm torso): tracked, exit 0, 252 mm of error. A person
+        # is 0.5-2.8 m tall by these lengths (DATASET.md: joints in mm); anything else is refused, naming the file
+        if not STATURE_MM[0] <= dims.height <= STATURE_MM[1]:
+            gt_file = Path(seq.path) / "ground_truth" / "joints.npy"
+            raise BodyError(
+                f"{gt_file}: frame {frame}: these joints give a body {dims.height:.4g} mm tall, not a person's "
+                f"{STATURE_MM[0]:.0f}-{STATURE_MM[1]:.0f} mm: joints are in mm (DATASET.md); metres or another unit?"
+            )
     if not calibrate:
         return dims, None
     if pose is None and seq.ground_truth is None:

@@ -248,6 +248,28 @@ def drop_cam(cam: str):
     return build
 
 
+def flip_cams(e: Env):
+    """Every camera turned half a turn about its own y axis: each faces away from the person."""
+    p = e.S / "calibration.yaml"
+    data = yaml.safe_load(p.read_text())
+    F = np.diag([-1.0, 1.0, -1.0])
+    for c in data.values():
+        c["R"] = (F @ np.asarray(c["R"], float)).tolist()
+        c["t"] = (F @ np.asarray(c["t"], float)).tolist()
+    p.write_text(yaml.safe_dump(data, sort_keys=False))
+
+
+def cal_t_scaled(f: float):
+    def build(e: Env):
+        p = e.S / "calibration.yaml"
+        data = yaml.safe_load(p.read_text())
+        for c in data.values():
+            c["t"] = (np.asarray(c["t"], float) * f).tolist()
+        p.write_text(yaml.safe_dump(data, sort_keys=False))
+
+    return build
+
+
 def dup_cam0(e: Env):
     """A second cam0 entry (2 m off) at the end: YAML would let it win silently."""
     p = e.S / "calibration.yaml"
@@ -801,6 +823,24 @@ CASES = [
         GT + r": frame 0, joint 0 .* not world millimetres",
     ),
     C("gt-torso-zero", gt(torso_zero), track, 1, GT + r": frame 0: cannot estimate the body .* 'torso'"),
+    # a hostile review: joints in metres were tracked (a 0.3 mm torso, 252 mm of error, exit 0)
+    C("gt-metres", gt(lambda a: a / 1000.0), track, 1, GT + r": frame 0: these joints give a body 9\d\.?\d* mm tall"),
+    # ... and rigs that cannot see the body: every camera turned to face away (R, t flipped), t in metres
+    C(
+        "cal-facing-away",
+        flip_cams,
+        lambda e: track(e, init=False),
+        1,
+        CAL + r": the body at ground-truth frame 0 is in view of 0 camera",
+    ),
+    C(
+        "cal-t-metres",
+        cal_t_scaled(1e-3),
+        lambda e: track(e, init=False),
+        1,
+        CAL + r": the body at .* in view of [01] camera",
+    ),
+    C("cal-facing-away-pose", flip_cams, track, 1, CAL + r": the body at frame 0 \(--init-pose .*\) is in view of 0"),
     C("gt-zero-bytes", gt(lambda a: b""), track, 1, GT + r": could not read as a \.npy array"),
     C("gt-text", gt(lambda a: b"1 2 3\n"), track, 1, GT + r": could not read as a \.npy array"),
     C(
