@@ -247,6 +247,59 @@ def find_sources(folder: str | Path) -> dict[str, _Source]:
     return found
 
 
+RIG_MM = (200.0, 100_000.0)  # a motion-capture camera 0.2-100 m from what the rig looks at
+
+
+def _check_rig_scale(path, cals, centre) -> None:
+    """Camera distances no capture has: translations in the wrong unit (a hostile review: a Pose2Sim TOML in mm
+    instead of metres put the cameras 3,354-3,879 m out, imported with exit 0)."""
+    if centre is None:
+        return
+    far = {c.name: float(np.linalg.norm(c.centre - centre)) for c in cals}
+    bad = {k: v for k, v in far.items() if not RIG_MM[0] <= v <= RIG_MM[1]}
+    if bad:
+        shown = ", ".join(f"{k} {v / 1000:.4g} m" for k, v in bad.items())
+        raise CalibrationError(
+            f"{path}: cameras this far from the point their axes meet ({shown}) are no capture rig's "
+            f"({RIG_MM[0] / 1000:g}-{RIG_MM[1] / 1000:g} m): are the translations in the unit the format uses "
+            "(metres for Pose2Sim/anipose TOML and EasyMocap, mm for apsojax YAML)?"
+        )
+
+
+def _check_numbering(srcs) -> None:
+    """Image folders must hold the same frame numbers: a frame missing from one camera's folder would shift that
+    camera's later frames by one against the others (a hostile review: imported, exit 0). Numbers are the last
+    digit group of each file name; folders whose names carry none are taken in name order, as they are."""
+    nums = {}
+    for s in srcs:
+        if s.kind != "images":
+            continue
+        d = [_digits(q.stem) for q in s.files]
+        if not all(d):
+            return
+        nums[s.name] = [x[-1] for x in d]
+    if len(nums) < 2:
+        return
+    for name, n in nums.items():
+        if len(set(n)) != len(n):
+            dup = next(x for x in n if n.count(x) > 1)
+            raise CaptureError(f"{next(s.path for s in srcs if s.name == name)}: frame number {dup} twice")
+    # up to the last frame every camera has (beyond it the import stops at the shortest, as for videos)
+    lim = min(max(n) for n in nums.values())
+    ref_name = max(nums, key=lambda k: len(nums[k]))
+    ref = {x for x in nums[ref_name] if x <= lim}
+    for name, n in nums.items():
+        missing = sorted(ref - set(n))
+        extra = sorted({x for x in n if x <= lim} - ref)
+        if missing or extra:
+            path = next(s.path for s in srcs if s.name == name)
+            what = f"lacks frame {missing[0]}" if missing else f"has frame {extra[0]}, which {ref_name} lacks"
+            raise CaptureError(
+                f"{path}: {what} ({len(n)} files against {ref_name}'s {len(ref)}); the cameras' image folders must "
+                "hold the same frame numbers, or a camera's later frames would pair with other frames"
+            )
+
+
 def _digits(s: str) -> tuple[int, ...]:
     return tuple(int(d) for d in re.findall(r"\d+", s))
 
@@ -911,6 +964,11 @@ def import_capture(
         if hi > lo * 1.01:
             raise CaptureError(f"{videos_dir}: the videos' frame rates differ ({rates}); are they synchronised?")
         fps = float(np.median(list(rates.values())))
+    if len(srcs) < 2:
+        raise CaptureError(
+            f"{videos_dir}: {len(srcs)} camera ({srcs[0].name}); tracking needs 2 or more calibrated views"
+        )
+    _check_numbering(srcs)
     counts = {s.name: s.count for s in srcs if s.count is not None}
     if len(set(counts.values())) > 1:
         notes.append(f"frame counts differ between cameras {counts}; the import stops at the shortest")
@@ -947,6 +1005,7 @@ def import_capture(
     except ValueError as e:
         raise CalibrationError(f"{calib.path}: {e}") from e
     rig = rig_geometry(cals)
+    _check_rig_scale(calib.path, cals, rig["centre"])
     if up is None:
         up_vec = rig["up_axis"] if rig["up_axis"] is not None else rig["up"]
     else:

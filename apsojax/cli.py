@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import sys
 import time
 import warnings
@@ -980,7 +981,9 @@ def cmd_export(args) -> int:
     if fmt == "bvh" and data.dims is None:
         raise CLIError(f"{run / 'body.yaml'}: missing; a BVH needs the subject's lengths (the dimensions tracked with)")
     label = "all" if args.trial == "all" else f"trial{trials[0]}"
-    out = Path(args.out) if args.out else run / "export" / f"{data.name}_{label}.{fmt}"
+    # the name in summary.json as a file name (a hand-edited "../x" or "/tmp/x" must not write outside export/)
+    stem = re.sub(r"[^\w.+-]+", "_", str(data.name)).strip("._") or "run"
+    out = Path(args.out) if args.out else run / "export" / f"{stem}_{label}.{fmt}"
     target, export_dir = _resolve(out), _resolve(run / "export")
     if _within(target, _resolve(run)) and not (_within(target, export_dir) and target != export_dir):
         raise CLIError(

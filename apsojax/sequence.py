@@ -92,6 +92,9 @@ def _check_metadata(where: Path | str, data: Any) -> dict[str, Any]:
     name = data["name"]
     if not isinstance(name, str) or not name:
         raise SequenceError(f"{where}: 'name' must be a non-empty string, got {name!r:.80}")
+    if any(c in name for c in "/\\\0") or name in (".", ".."):
+        # the name goes into file names (export's RUN/export/<name>_trial0.trc): a path would write elsewhere
+        raise SequenceError(f"{where}: 'name' must not contain '/', '\\' or NUL nor be '.' or '..', got {name!r:.80}")
     fps = data["fps"]
     if not _is_number(fps) or not math.isfinite(fps) or fps <= 0:
         raise SequenceError(f"{where}: 'fps' must be a positive number, got {fps!r:.80}")

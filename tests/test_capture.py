@@ -424,10 +424,14 @@ def test_median_background_moving_square():
 def test_cli_import(two_sizes, capsys):
     root, _ = two_sizes
     args = ["import", "--videos", str(root / "videos"), "--calibration", str(root / "calib.toml"), "--out"]
-    assert main([*args, str(root / "seq"), "--scale", "0.5", "--cameras", "camB", "--no-progress"]) == 0
+    # one camera cannot be tracked (a frame needs 2 views): refused, nothing written (a hostile review)
+    assert main([*args, str(root / "one"), "--cameras", "camB", "--no-progress"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "1 camera (camB); tracking needs 2 or more" in err[0] and not (root / "one").exists()
+    assert main([*args, str(root / "seq"), "--scale", "0.5", "--cameras", "camB", "camA", "--no-progress"]) == 0
     out = capsys.readouterr().out
     assert "camB" in out and "letterbox" in out and "contaminated" in out and "48x32" in out
-    assert load_sequence(root / "seq").camera_names == ("camB",)
+    assert load_sequence(root / "seq").camera_names == ("camB", "camA")
     assert main([*args, str(root / "seq"), "--no-progress"]) == 1  # exists
     assert main(["import", "--videos", str(root / "videos"), "--calibration", str(root / "none.toml"),
                  "--out", str(root / "x")]) == 1  # fmt: skip
@@ -485,6 +489,26 @@ def test_demo_import_end_to_end(tmp_path):
     assert all(e["median_px"] < 25 and e["points"] > 100 for e in err.values()), err
 
 
+def test_image_folders_must_hold_the_same_frames(tmp_path):
+    """A frame missing from one camera's image folder would shift that camera's later frames against the others
+    (a hostile review: imported, exit 0, with a note only); refused, naming the folder and the frame. Trailing
+    frames one camera lacks are fine: the import stops at the shortest, as for videos."""
+    K = np.array([[80.0, 0, 47.5], [0, 80.0, 31.5], [0, 0, 1]])
+    _write_toml(tmp_path / "calib.toml", [("camA", (96, 64), K), ("camB", (96, 64), K)])
+    for cam in ("camA", "camB"):
+        (tmp_path / "imgs" / cam).mkdir(parents=True)
+        for t in range(5):
+            cv2.imwrite(str(tmp_path / "imgs" / cam / f"frame_{t:06d}.png"), _scene(96, 64, t))
+    (tmp_path / "imgs" / "camB" / "frame_000004.png").unlink()  # a trailing frame: fine
+    res = import_capture(tmp_path / "imgs", tmp_path / "calib.toml", tmp_path / "ok", fps=25, progress=False,
+                         background_frames=4)  # fmt: skip
+    assert res.sequence.n_frames == 4
+    (tmp_path / "imgs" / "camB" / "frame_000002.png").unlink()  # a gap: camB's frame 3 would pair with frame 2
+    with pytest.raises(CaptureError, match=r"imgs/camB: lacks frame 2 \(3 files against camA's"):
+        import_capture(tmp_path / "imgs", tmp_path / "calib.toml", tmp_path / "gap", fps=25, progress=False)
+    assert not (tmp_path / "gap").exists()
+
+
 def test_background_samples_of_unknown_length(tmp_path):
     from apsojax.capture import _background_samples, _Fit, _Source, _Target
 
@@ -514,3 +538,24 @@ def test_the_import_report_is_read_in_one_place(tmp_path):
         report.write_text(text)
         with pytest.raises(CaptureError, match="report.yaml"):
             read_import_report(tmp_path)
+
+
+def test_a_rig_kilometres_wide_is_refused(tmp_path):
+    """A Pose2Sim TOML whose translations were written in mm instead of metres (a hostile review: imported, exit
+    0, the cameras 3.4-3.9 km from the rig centre) is refused, naming the file and the unit; the real one passes."""
+    import re
+
+    from apsojax.capture import _check_rig_scale
+    from apsojax.rigcal import read_toml, rig_geometry
+
+    src = Path(__file__).parent / "data" / "pose2sim_calibration" / "Calib_scene.toml"
+    cals = read_toml(src).cameras
+    _check_rig_scale(src, cals, rig_geometry(cals)["centre"])  # the real rig: 3.4-3.9 m
+    scale = lambda m: "translation = [" + ", ".join(str(float(x) * 1000) for x in m.group(1).split(",")) + "]"  # noqa: E731
+    mm = tmp_path / "Calib_mm.toml"
+    mm.write_text(re.sub(r"translation = \[([^\]]*)\]", scale, src.read_text()))
+    cals = read_toml(mm).cameras
+    with pytest.raises(
+        CalibrationError, match=r"Calib_mm\.toml: cameras this far .* are no capture rig's .*\(metres for Pose2Sim"
+    ):
+        _check_rig_scale(mm, cals, rig_geometry(cals)["centre"])

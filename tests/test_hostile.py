@@ -523,6 +523,9 @@ CASES = [
         SEQ + r": 'joint_names' has 14",
     ),
     C("seq-name-empty", edit_meta(name=""), track, 1, SEQ + r": 'name' must be a non-empty string"),
+    # a hostile review: a name with a path in it sent `export`'s default file outside the run folder
+    C("seq-name-path", edit_meta(name="/tmp/elsewhere"), track, 1, SEQ + r": 'name' must not contain '/'"),
+    C("seq-name-dotdot", edit_meta(name=".."), track, 1, SEQ + r": 'name' must not contain .* nor be '\.' or"),
     C(
         "seq-yaml-bomb",
         write("S/sequence.yaml", yaml_bomb("cameras")),
