@@ -162,8 +162,22 @@ def _not_png(path: Path, head: bytes) -> SequenceError:
     return SequenceError(f"{path}: not a PNG file" + (f" (its content is {kind}; convert it to PNG)" if kind else ""))
 
 
+def _not_special(path: Path) -> None:
+    """A FIFO, socket or device where an image should be: opening it would block or read forever (a hostile
+    review: a FIFO in an images folder hung `track`)."""
+    import stat
+
+    try:
+        mode = path.stat().st_mode
+    except OSError:
+        return  # not there, or unreadable: the open that follows says which
+    if not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
+        raise SequenceError(f"{path}: not a regular file (a FIFO, socket or device); a PNG file is expected")
+
+
 def _open_bytes(path: Path, n: int | None = None) -> bytes:
     """The first ``n`` bytes of ``path`` (all of it for None), or SequenceError naming the file."""
+    _not_special(path)
     try:
         with open(path, "rb") as f:
             return f.read() if n is None else f.read(n)
@@ -198,6 +212,7 @@ def _png_size(path: Path) -> tuple[int, int]:
 def _png_layout(path: Path) -> tuple[int, int]:
     """`_png_size`, and the file's chunk layout walked from chunk header to chunk header (8 bytes each, no
     data read): a truncated file, or one with bytes after IEND missing, is found without decoding it."""
+    _not_special(path)
     try:
         with open(path, "rb") as f:
             size = _png_header(path, f.read(26))
@@ -332,6 +347,7 @@ class Sequence:
                 raise SequenceError(f"{folder}: image folder of camera {cam!r} not found")
             first = folder / _frame_file(0)
             _check_size(first, _png_size(first), self.image_size)
+            _not_special(folder / _frame_file(last))
             if not (folder / _frame_file(last)).is_file():
                 raise SequenceError(
                     f"{folder / _frame_file(last)}: file not found, but {meta_file} says frames: {self.n_frames}"

@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import os
 import re
 import shutil
 from collections.abc import Callable
@@ -170,7 +171,12 @@ def _snapshot(root: Path) -> dict[str, str]:
     out = {}
     for p in sorted(root.rglob("*")):
         rel = str(p.relative_to(root))
-        out[rel] = "<dir>" if p.is_dir() else hashlib.sha1(p.read_bytes()).hexdigest()
+        if p.is_dir():
+            out[rel] = "<dir>"
+        elif p.is_file():
+            out[rel] = hashlib.sha1(p.read_bytes()).hexdigest()
+        else:  # a FIFO (reading it would block) or a dangling link
+            out[rel] = "<special>"
     return out
 
 
@@ -244,6 +250,17 @@ def drop_cam(cam: str):
         data = yaml.safe_load(p.read_text())
         data.pop(cam)
         p.write_text(yaml.safe_dump(data, sort_keys=False))
+
+    return build
+
+
+def fifo(rel: str):
+    """A named pipe where a file should be (a hostile review: `track` blocked on it forever)."""
+
+    def build(e: Env):
+        p = e.T / rel
+        p.unlink()
+        os.mkfifo(p)
 
     return build
 
@@ -524,6 +541,8 @@ CASES = [
     ),
     C("seq-name-empty", edit_meta(name=""), track, 1, SEQ + r": 'name' must be a non-empty string"),
     # a hostile review: a name with a path in it sent `export`'s default file outside the run folder
+    C("img-fifo", fifo("S/images/cam1/000001.png"), track, 1, r"S/images/cam1/000001\.png: not a regular file"),
+    C("img-fifo-last", fifo("S/images/cam1/000002.png"), track, 1, r"S/images/cam1/000002\.png: not a regular file"),
     C("seq-name-path", edit_meta(name="/tmp/elsewhere"), track, 1, SEQ + r": 'name' must not contain '/'"),
     C("seq-name-dotdot", edit_meta(name=".."), track, 1, SEQ + r": 'name' must not contain .* nor be '\.' or"),
     C(
