@@ -126,7 +126,9 @@ def test_track_writes_every_file(run_dir, example_path, files):
     truth = np.load(example_path / "ground_truth" / "joints.npy")[[1, 2]]
     err = np.linalg.norm(joints - truth, axis=-1).mean(-1)
     np.testing.assert_allclose([t["error_mm"]["mean"] for t in summ["per_trial"]], err.mean(1), rtol=1e-5)
-    np.testing.assert_allclose(summ["error_mm"]["std_across_trials"], err.mean(1).std(), rtol=1e-4, atol=1e-6)
+    # atol in mm: the two trials may end a few µm apart (the whole-body search, session 12: 0.003 mm), and float32
+    # rounding of their errors is then a large part of that spread
+    np.testing.assert_allclose(summ["error_mm"]["std_across_trials"], err.mean(1).std(), rtol=1e-4, atol=1e-4)
     np.testing.assert_allclose(summ["error_mm"]["std_across_frames"], err.std(), rtol=1e-4)
     for k in ("evaluations_per_frame", "seconds_per_frame"):
         assert summ[k] > 0
