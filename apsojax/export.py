@@ -651,6 +651,27 @@ def load_run(run, *, fps: float | None = None, up=None) -> RunExport:
         )
     if fitness.shape != joints.shape[:2]:
         raise ExportError(f"{_file(run, 'fitness')}: shape {fitness.shape}, expected {joints.shape[:2]}")
+    # a damaged or edited folder (a hostile review: repeated, reversed or out-of-range frames, a 1e30 angle were
+    # all exported with exit 0): the frames a run writes increase by one from its start, within the sequence
+    start = info.get("start") if isinstance(info.get("start"), int) and not isinstance(info.get("start"), bool) else 0
+    seq_frames = (info.get("sequence") or {}).get("frames") if isinstance(info.get("sequence"), dict) else None
+    if (
+        frames.dtype.kind not in "iu"
+        or not np.array_equal(frames, np.arange(frames[0], frames[0] + len(frames)))
+        or (frames[0] != start + 1 or (isinstance(seq_frames, int) and frames[-1] >= seq_frames))
+    ):
+        shown = ", ".join(map(str, frames[:6])) + (", ..." if len(frames) > 6 else "")
+        raise ExportError(
+            f"{_file(run, 'frames')}: the frames recorded ({shown}) are not {start + 1}, {start + 2}, ... within the "
+            f"sequence's {seq_frames if seq_frames is not None else '?'} frames; the run folder is damaged"
+        )
+    angles = np.abs(poses[..., 3:])
+    if np.any(angles > 100.0):  # radians: the joint limits and the root's two turns are within ±4π
+        t, f = np.argwhere(angles.max(-1) > 100.0)[0]
+        raise ExportError(
+            f"{_file(run, 'poses')}: an angle of {float(angles[t, f].max()):.3g} rad (trial {t}, frame {frames[f]}); "
+            "no pose the tracker writes has one; the run folder is damaged"
+        )
 
     recorded = info.get("sequence") if isinstance(info.get("sequence"), dict) else {}
     seq_yaml: list = []  # read at most once, only when summary.json lacks a value

@@ -1501,6 +1501,28 @@ CASES = [
     # ------------------------------------------------------------------------------- export (run folders out)
     C("run-export-not-a-run", None, lambda e: ["export", str(e.S), "--format", "trc"], 1, r"S: not a run folder"),
     C("run-export-nothing", summary(frames_written=0), export, 1, RUN + r": the run has no frames written yet"),
+    # a hostile review exported these damaged folders with exit 0
+    C(
+        "run-export-frames-twice",
+        run_array("records/frames.npy", lambda a: np.where(a == 2, 1, a)),
+        export,
+        1,
+        RUN + r"/records/frames\.npy: the frames recorded \(1, 1\) are not 1, 2, \.\.\.",
+    ),  # fmt: skip
+    C(
+        "run-export-frames-beyond",
+        run_array("records/frames.npy", lambda a: a + 90),
+        export,
+        1,
+        RUN + r"/records/frames\.npy: the frames recorded \(91, 92\)",
+    ),  # fmt: skip
+    C(
+        "run-export-huge-angle",
+        run_array("poses.npy", lambda a: np.where(np.arange(31) == 5, 1e30, a)),
+        export,
+        1,
+        RUN + r"/poses\.npy: an angle of 1e\+30 rad \(trial 0, frame 1\)",
+    ),  # fmt: skip
     C("run-export-trial", None, lambda e: export(e, "--trial", "5"), 1, r"--trial 5: out of range; .*holds 1 trial"),
     C("run-export-format", None, lambda e: export(e, fmt="fbx"), 2, r"argument --format: invalid choice: 'fbx'"),
     C(
