@@ -604,6 +604,11 @@ def _run_to_dir(args, seq, cfg, tracker, pose0, init_desc, dims, start, stop, ou
             meta["initialisation"] = tracker.initialisation.info()
         meta["keypoints"] = tracker.keypoint_source  # the folder of the fitness' keypoint term
         if resumed is None:
+            # every input is read and checked: --overwrite's earlier run goes now, not after a long run (a killed
+            # run would leave it in the folder)
+            from .runguard import finish_overwrite
+
+            finish_overwrite(True)
             writer = RunWriter(
                 out,
                 n,
