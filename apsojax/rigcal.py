@@ -154,6 +154,10 @@ def read_toml(path: str | Path) -> Calibration:
         missing = [k for k in keys if k not in entry]
         if missing:
             raise CalibrationError(f"{path}: [{key}] is missing key(s) {missing}")
+        if not isinstance(entry.get("fisheye", False), bool):  # "true" as a string was read as a pinhole camera
+            raise CalibrationError(
+                f"{path}: [{key}] 'fisheye' must be true or false (a TOML boolean), got {entry['fisheye']!r:.80}"
+            )
         if entry.get("fisheye", False) is True:
             raise CalibrationError(
                 f"{path}: [{key}] is a fisheye camera (fisheye = true); apsojax models pinhole cameras with "

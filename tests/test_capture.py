@@ -148,6 +148,8 @@ def test_opencv_calibration_through_the_existing_loader(tmp_path):
     [
         (lambda s: s.replace("translation = [ 0.2609", "translatio = [ 0.2609"), r"\[int_cam01_img\] is missing key"),
         (lambda s: s.replace("fisheye = false", "fisheye = true", 1), r"fisheye"),
+        # a hostile review: the string was imported as a pinhole camera
+        (lambda s: s.replace("fisheye = false", 'fisheye = "true"', 1), r"'fisheye' must be true or false"),
         (lambda s: s.replace("[int_cam02_img]", "[int_cam02_img"), r"could not parse as TOML"),
         (lambda s: s.replace("size = [ 1088.0", "size = [ 1088.5", 1), r"size must be two positive whole numbers"),
         (lambda s: s.replace("rotation = [ 1.678", "rotation = [ 'a', 1.678"), r"int_cam01_img.*R/rvec"),
