@@ -539,14 +539,20 @@ def _camera_entries(path: Path, data: Any, filestorage: bool) -> dict[str, Mappi
 
 
 def _lookup(path: Path, name: str, entry: Mapping[str, Any], key: str) -> Any:
-    for alias in _ALIASES[key]:
-        if alias in entry:
-            return entry[alias]
+    given = [alias for alias in _ALIASES[key] if alias in entry]
+    if len(given) > 1:  # e.g. R and rvec: which one the rig's software meant is not ours to guess
+        raise CalibrationError(f"{path}: camera {name!r} gives {key!r} twice ({' and '.join(given)}); keep one of them")
+    if given:
+        return entry[given[0]]
     spelled = " / ".join(_ALIASES[key])
     raise CalibrationError(f"{path}: camera {name!r} is missing key {key!r} (looked for {spelled})")
 
 
 def _entry_size(path: Path, name: str, entry: Mapping[str, Any]) -> tuple[int, int]:
+    if "image_size" in entry and ("image_width" in entry or "image_height" in entry):
+        raise CalibrationError(
+            f"{path}: camera {name!r} gives its size twice (image_size and image_width/image_height); keep one"
+        )
     if "image_size" in entry:
         size = entry["image_size"]
     elif "image_width" in entry and "image_height" in entry:

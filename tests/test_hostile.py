@@ -583,6 +583,15 @@ CASES = [
         1,
         CAL + r": camera 'cam1': K contains NaN",
     ),
+    # a hostile review: both spellings given, the first silently won
+    C("cal-R-and-rvec", edit_cal("cam1", rvec=[0.1, 0.2, 0.3]), track, 1, CAL + r": camera 'cam1' gives 'R' twice"),
+    C(
+        "cal-size-twice",
+        edit_cal("cam1", image_width=640, image_height=480),
+        track,
+        1,
+        CAL + r": camera 'cam1' gives its size twice",
+    ),
     C("cal-t-inf", edit_cal("cam2", t=[float("inf"), 0, 0]), track, 1, CAL + r": camera 'cam2': t contains NaN or inf"),
     C(
         "cal-R-huge",
