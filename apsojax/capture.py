@@ -270,20 +270,20 @@ def _check_numbering(srcs) -> None:
     """Image folders must hold the same frame numbers: a frame missing from one camera's folder would shift that
     camera's later frames by one against the others (a hostile review: imported, exit 0). Numbers are the last
     digit group of each file name; folders whose names carry none are taken in name order, as they are."""
-    nums = {}
+    nums, paths = {}, {}
     for s in srcs:
         if s.kind != "images":
             continue
         d = [_digits(q.stem) for q in s.files]
         if not all(d):
             return
-        nums[s.name] = [x[-1] for x in d]
+        nums[s.name], paths[s.name] = [x[-1] for x in d], s.path
     if len(nums) < 2:
         return
     for name, n in nums.items():
         if len(set(n)) != len(n):
             dup = next(x for x in n if n.count(x) > 1)
-            raise CaptureError(f"{next(s.path for s in srcs if s.name == name)}: frame number {dup} twice")
+            raise CaptureError(f"{paths[name]}: frame number {dup} twice")
     # up to the last frame every camera has (beyond it the import stops at the shortest, as for videos)
     lim = min(max(n) for n in nums.values())
     ref_name = max(nums, key=lambda k: len(nums[k]))
@@ -292,7 +292,7 @@ def _check_numbering(srcs) -> None:
         missing = sorted(ref - set(n))
         extra = sorted({x for x in n if x <= lim} - ref)
         if missing or extra:
-            path = next(s.path for s in srcs if s.name == name)
+            path = paths[name]
             what = f"lacks frame {missing[0]}" if missing else f"has frame {extra[0]}, which {ref_name} lacks"
             raise CaptureError(
                 f"{path}: {what} ({len(n)} files against {ref_name}'s {len(ref)}); the cameras' image folders must "
