@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from robustness import LOST_MM, _per_trial  # noqa: E402
+from robustness import LOST_MM, _per_trial, suite_difference  # noqa: E402
 
 from apsojax.results import bootstrap_difference  # noqa: E402
 
@@ -74,13 +74,7 @@ def main(argv=None) -> int:
     if not rows:
         print(f"no sequence has kept results of both {args.a} and {args.b}", file=sys.stderr)
         return 1
-    boots = np.zeros(args.bootstrap)
-    for xa, xb in pairs:
-        boots += xa[rng.integers(0, len(xa), (args.bootstrap, len(xa)))].mean(1)
-        boots -= xb[rng.integers(0, len(xb), (args.bootstrap, len(xb)))].mean(1)
-    boots /= len(pairs)
-    lo, hi = np.percentile(boots, [2.5, 97.5])
-    d = np.mean([xa.mean() - xb.mean() for xa, xb in pairs])
+    d, lo, hi = suite_difference(pairs, args.bootstrap, rng)
     better = sum(xa.mean() < xb.mean() for xa, xb in pairs)
     print(f"| sequence | {args.a} mm | {args.b} mm | A − B mm [95% CI] | lost A / B | evaluations A / B | commits |")
     print("|---|---|---|---|---|---|---|")

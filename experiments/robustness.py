@@ -281,6 +281,19 @@ def _per_trial(result: dict, what: str) -> list[float]:
     return [r["error_mm"]["mean"] if what == "error" else r["evaluations_per_frame"] for r in rows]
 
 
+def suite_difference(pairs, n_resamples: int, rng) -> tuple[float, float, float]:
+    """A − B over a suite: the mean over sequences of each sequence's mean difference, and its 95% percentile
+    bootstrap interval, trials resampled within each sequence; ``pairs``: per sequence (A's, B's per-trial values)."""
+    boots = np.zeros(n_resamples)
+    for xa, xb in pairs:
+        ia = rng.integers(0, len(xa), (n_resamples, len(xa)))
+        ib = rng.integers(0, len(xb), (n_resamples, len(xb)))
+        boots += xa[ia].mean(1) - xb[ib].mean(1)
+    boots /= len(pairs)
+    lo, hi = np.percentile(boots, [2.5, 97.5])
+    return float(np.mean([xa.mean() - xb.mean() for xa, xb in pairs])), float(lo), float(hi)
+
+
 def differences(results: dict, seqs: list[str], n_resamples: int, seed: int) -> list[dict]:
     """APSO-variant − BASELINE on each sequence (per-trial means, percentile bootstrap) and over the suite (the
     mean over sequences of each sequence's mean, trials resampled within each sequence)."""
@@ -301,14 +314,7 @@ def differences(results: dict, seqs: list[str], n_resamples: int, seed: int) -> 
                 rows.append({"variant": m, "sequence": s, "quantity": what, "difference": d, "ci95": [lo, hi]})
                 pairs.append((np.asarray(xa), np.asarray(xb)))
             if len(pairs) > 1:
-                boots = np.zeros(n_resamples)
-                for xa, xb in pairs:
-                    ia = rng.integers(0, len(xa), (n_resamples, len(xa)))
-                    ib = rng.integers(0, len(xb), (n_resamples, len(xb)))
-                    boots += xa[ia].mean(1) - xb[ib].mean(1)
-                boots /= len(pairs)
-                d = float(np.mean([xa.mean() - xb.mean() for xa, xb in pairs]))
-                lo, hi = np.percentile(boots, [2.5, 97.5])
+                d, lo, hi = suite_difference(pairs, n_resamples, rng)
                 rows.append(
                     {"variant": m, "sequence": f"suite ({len(pairs)} sequences)", "quantity": what}
                     | {"difference": d, "ci95": [float(lo), float(hi)]}
