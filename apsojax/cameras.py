@@ -31,6 +31,7 @@ __all__ = [
     "NEAR_MM",
     "CalibrationError",
     "Cameras",
+    "coincident_cameras",
     "distort",
     "in_image",
     "load_calibration",
@@ -306,6 +307,30 @@ def _check_camera(
 
 
 # --------------------------------------------------------------------------------------------------- projection
+
+
+def coincident_cameras(
+    names: Sequence[str], R: ArrayLike, t: ArrayLike, mm: float = 1.0, degrees: float = 0.1
+) -> list[tuple[str, str]]:
+    """Pairs of cameras at one place looking one way (centres within `mm`, rotations within `degrees`): one
+    camera entered twice (a copied block renamed), which would weigh its view twice and give triangulation no
+    baseline. Calibration readers refuse them."""
+    R = np.asarray(R, dtype=np.float64).reshape(-1, 3, 3)
+    t = np.asarray(t, dtype=np.float64).reshape(-1, 3)
+    centres = -np.einsum("cji,cj->ci", R, t)
+    pairs = []
+    for i in range(len(names)):
+        for j in range(i + 1, len(names)):
+            cos = (np.trace(R[i] @ R[j].T) - 1.0) / 2.0
+            angle = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+            if np.linalg.norm(centres[i] - centres[j]) <= mm and angle <= degrees:
+                pairs.append((names[i], names[j]))
+    return pairs
+
+
+def coincident_message(pairs: list[tuple[str, str]]) -> str:
+    listed = ", ".join(f"{a!r} and {b!r}" for a, b in pairs)
+    return f"cameras {listed} are one camera (the same centre and orientation): an entry given twice?"
 
 
 def _split(a: Array) -> tuple[Array, Array]:
@@ -596,9 +621,13 @@ def load_calibration(path: str | Path, names: Sequence[str] | None = None) -> Ca
     cols = {key: [_lookup(path, n, entries[n], key) for n in names] for key in _ALIASES}
     sizes = [_entry_size(path, n, entries[n]) for n in names]
     try:
-        return Cameras.from_opencv(names, sizes, cols["K"], cols["dist"], cols["R"], cols["t"])
+        cams = Cameras.from_opencv(names, sizes, cols["K"], cols["dist"], cols["R"], cols["t"])
     except ValueError as e:
         raise CalibrationError(f"{path}: {e}") from e
+    pairs = coincident_cameras(cams.names, cams.R, cams.t)
+    if pairs:
+        raise CalibrationError(f"{path}: {coincident_message(pairs)}")
+    return cams
 
 
 def _yaml_float(v: float) -> str:

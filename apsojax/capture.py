@@ -52,7 +52,7 @@ from .rigcal import (
     reprojection_errors,
     rig_geometry,
 )
-from .sequence import Sequence, load_sequence, write_sequence
+from .sequence import FPS_RANGE, Sequence, load_sequence, write_sequence
 
 __all__ = [
     "BACKGROUND_FRAMES",
@@ -125,7 +125,7 @@ class _Source:
                 raise CaptureError(f"{self.path}: OpenCV opened the video but could not decode its first frame")
             self.first = _grey(frame)
             self.count = int(n) if math.isfinite(n) and n >= 1 else None
-            self.fps = float(fps) if math.isfinite(fps) and 0 < fps <= 10_000 else None
+            self.fps = float(fps) if math.isfinite(fps) and FPS_RANGE[0] <= fps <= FPS_RANGE[1] else None
         h, w = self.first.shape
         self.size = (w, h)
 
@@ -935,8 +935,10 @@ def import_capture(
         raise CaptureError(f"background_frames must be a positive integer, got {background_frames!r}")
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise CaptureError(f"{out}: exists and is not an empty folder; give a new folder for the sequence")
-    if fps is not None and not (isinstance(fps, int | float) and math.isfinite(fps) and 0 < fps <= 10_000):
-        raise CaptureError(f"fps must be a frame rate in (0, 10000], got {fps!r}")
+    if fps is not None and not (
+        isinstance(fps, int | float) and math.isfinite(fps) and FPS_RANGE[0] <= fps <= FPS_RANGE[1]
+    ):
+        raise CaptureError(f"fps must be a frame rate from {FPS_RANGE[0]:g} to {FPS_RANGE[1]:g}, got {fps!r}")
     if up is not None:
         up_given = np.asarray(up, dtype=np.float64)
         if up_given.shape != (3,) or not np.isfinite(up_given).all() or not np.linalg.norm(up_given) > 0:
@@ -982,6 +984,12 @@ def import_capture(
 
     # geometry: each camera back to its calibrated frame, scaled, padded to one canvas
     sizes = [c.size or s.size for s, c in zip(srcs, cals)]
+    unsized = [c.name for c in cals if c.size is None]
+    if unsized:  # EasyMocap may leave H_/W_ out; a TOML table without `size` too: the principal point is unchecked
+        notes.append(
+            f"{calib.path} gives no image size for camera(s) {unsized}: their videos' sizes are taken as the "
+            "calibrated ones (check that the videos are at the calibrated resolution)"
+        )
     fits = [_plan_fit(s, sz, fit, str(calib.path)) for s, sz in zip(srcs, sizes)]
     scaled = [(max(1, round(w * scale)), max(1, round(h * scale))) for w, h in sizes]
     canvas = (max(w for w, _ in scaled), max(h for _, h in scaled))

@@ -152,8 +152,11 @@ def _fps_arg(text: str) -> float:
         v = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"must be a number of frames per second, got {text!r}") from None
-    if not 0 < v <= 10_000:  # NaN and inf fail too
-        raise argparse.ArgumentTypeError(f"must be a frame rate in (0, 10000] per second, got {text}")
+    from .sequence import FPS_RANGE
+
+    lo, hi = FPS_RANGE
+    if not lo <= v <= hi:  # NaN and inf fail too
+        raise argparse.ArgumentTypeError(f"must be a frame rate from {lo:g} to {hi:g} per second, got {text}")
     return v
 
 

@@ -39,7 +39,15 @@ from typing import Any
 import cv2
 import numpy as np
 
-from .cameras import CalibrationError, Cameras, _check_camera, _read_filestorage, load_calibration
+from .cameras import (
+    CalibrationError,
+    Cameras,
+    _check_camera,
+    _read_filestorage,
+    coincident_cameras,
+    coincident_message,
+    load_calibration,
+)
 from .yamlio import read_text
 
 __all__ = [
@@ -130,6 +138,9 @@ def _unique(path: Path, cams: list[CameraCalibration], fmt: str) -> Calibration:
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         raise CalibrationError(f"{path}: camera name(s) {dup} given more than once")
+    pairs = coincident_cameras(names, [c.R for c in cams], [c.t for c in cams])
+    if pairs:
+        raise CalibrationError(f"{path}: {coincident_message(pairs)}")
     return Calibration(path, fmt, tuple(cams))
 
 

@@ -19,10 +19,12 @@ folder raises `SequenceError` naming the file and what is wrong.
 
 from __future__ import annotations
 
+import difflib
 import math
 import numbers
 import os
 import struct
+import warnings
 import zlib
 from collections.abc import Iterable, Iterator
 from collections.abc import Sequence as SequenceABC
@@ -50,6 +52,11 @@ __all__ = [
 DEFAULT_JOINT_NAMES = JOINT_NAMES
 
 _REQUIRED_KEYS = ("name", "fps", "frames", "cameras")
+_OPTIONAL_KEYS = ("up", "joint_names", "source")
+FPS_RANGE = (0.01, 10_000.0)
+"""Frame rates a sequence may have (frames per second): a capture's, from a time lapse to a high-speed camera.
+Beyond them the number is a mistake (a period for a rate, a stray exponent) that export would write as the
+TRC/BVH rate."""
 MAX_WORLD_MM = 1.0e7
 """Ground-truth coordinates beyond ±10 km are refused: not millimetres of a capture volume (and float32 keeps
 a millimetre's precision only to ~16 km)."""
@@ -87,8 +94,19 @@ def _check_metadata(where: Path | str, data: Any) -> dict[str, Any]:
             f"{where}: expected a mapping of keys (name, fps, frames, cameras, ...), got {type(data).__name__}"
         )
     missing = [k for k in _REQUIRED_KEYS if k not in data]
+    known = _REQUIRED_KEYS + _OPTIONAL_KEYS
+    unknown = [str(k) for k in data if k not in known]
+    # a misspelled key (`Up:`, `joint_name:`) would silently fall back to its default: refuse it, naming the
+    # key it resembles; any other key is the user's own metadata, kept out of the way with a warning
+    near = {k: difflib.get_close_matches(k.lower(), known, n=1, cutoff=0.65) for k in unknown}
+    misspelled = {k: m[0] for k, m in near.items() if m}
+    if misspelled:
+        listed = ", ".join(f"{k!r} (did you mean {m!r}?)" for k, m in misspelled.items())
+        raise SequenceError(f"{where}: unknown key(s) {listed}; the keys are {list(known)}")
     if missing:
         raise SequenceError(f"{where}: missing required key(s) {missing}")
+    if unknown:
+        warnings.warn(f"{where}: ignoring unknown key(s) {unknown}; the keys are {list(known)}", stacklevel=3)
     name = data["name"]
     if not isinstance(name, str) or not name:
         raise SequenceError(f"{where}: 'name' must be a non-empty string, got {name!r:.80}")
@@ -96,8 +114,10 @@ def _check_metadata(where: Path | str, data: Any) -> dict[str, Any]:
         # the name goes into file names (export's RUN/export/<name>_trial0.trc): a path would write elsewhere
         raise SequenceError(f"{where}: 'name' must not contain '/', '\\' or NUL nor be '.' or '..', got {name!r:.80}")
     fps = data["fps"]
-    if not _is_number(fps) or not math.isfinite(fps) or fps <= 0:
-        raise SequenceError(f"{where}: 'fps' must be a positive number, got {fps!r:.80}")
+    if not _is_number(fps) or not math.isfinite(fps) or not FPS_RANGE[0] <= fps <= FPS_RANGE[1]:
+        raise SequenceError(
+            f"{where}: 'fps' must be a frame rate from {FPS_RANGE[0]:g} to {FPS_RANGE[1]:g}, got {fps!r:.80}"
+        )
     frames = data["frames"]
     if not isinstance(frames, numbers.Integral) or isinstance(frames, bool) or frames <= 0:
         raise SequenceError(f"{where}: 'frames' must be a positive integer, got {frames!r:.80}")

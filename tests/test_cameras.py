@@ -354,6 +354,8 @@ BAD = {
     "size_negative": (with_entry(image_size=[640, -480]), "image size"),
     "size_count": (with_entry(image_size=[640]), "image size"),
     "size_mismatch": (with_entry(image_size=[800, 600]), "share one image size"),
+    # a block copied and renamed (another lens, the same place and direction): its view would count twice
+    "same_camera": (with_entry(K=[[700.0, 0.0, 319.5], [0.0, 700.0, 239.5], [0.0, 0.0, 1.0]]), "are one camera"),
 }
 
 

@@ -143,6 +143,12 @@ def test_opencv_calibration_through_the_existing_loader(tmp_path):
     np.testing.assert_allclose(got.cameras[2].t, np.asarray(cams.t[2]), rtol=1e-6)
 
 
+def _copy_first_camera(text: str) -> str:
+    """The TOML with its first camera's table repeated under another name (a copy-paste slip)."""
+    first = text[text.index("[int_cam01_img]") : text.index("[int_cam02_img]")]
+    return first.replace("[int_cam01_img]", "[copy]").replace('"int_cam01_img"', '"copy"') + text
+
+
 @pytest.mark.parametrize(
     "edit, message",
     [
@@ -153,6 +159,7 @@ def test_opencv_calibration_through_the_existing_loader(tmp_path):
         (lambda s: s.replace("[int_cam02_img]", "[int_cam02_img"), r"could not parse as TOML"),
         (lambda s: s.replace("size = [ 1088.0", "size = [ 1088.5", 1), r"size must be two positive whole numbers"),
         (lambda s: s.replace("rotation = [ 1.678", "rotation = [ 'a', 1.678"), r"int_cam01_img.*R/rvec"),
+        (_copy_first_camera, r"cameras 'copy' and 'int_cam01_img' are one camera"),
     ],
 )
 def test_toml_errors_name_the_file(tmp_path, edit, message):
@@ -190,7 +197,7 @@ def test_match_cameras():
 
 def _write_toml(path, cams):
     lines = []
-    for name, (w, h), K in cams:
+    for i, (name, (w, h), K) in enumerate(cams):
         lines += [
             f"[{name}]",
             f'name = "{name}"',
@@ -198,7 +205,7 @@ def _write_toml(path, cams):
             f"matrix = {[list(map(float, r)) for r in K]}",
             "distortions = [ 0.0, 0.0, 0.0, 0.0]",
             "rotation = [ 0.0, 0.0, 0.0]",
-            "translation = [ 0.0, 0.0, 3.0]",
+            f"translation = [ {0.1 * i:.1f}, 0.0, 3.0]",  # cameras apart: one place twice is refused
             "fisheye = false",
             "",
         ]

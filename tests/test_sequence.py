@@ -148,8 +148,8 @@ def test_bad_yaml(example_path: Path, tmp_path: Path):
     [
         ({"fps": None}, r"missing required key\(s\) \['fps'\]"),
         ({"name": 12}, "'name' must be a non-empty string"),
-        ({"fps": -1.0}, "'fps' must be a positive number"),
-        ({"fps": "fast"}, "'fps' must be a positive number"),
+        ({"fps": -1.0}, "'fps' must be a frame rate"),
+        ({"fps": "fast"}, "'fps' must be a frame rate"),
         ({"frames": 0}, "'frames' must be a positive integer"),
         ({"frames": 2.5}, "'frames' must be a positive integer"),
         ({"cameras": "cam0"}, "'cameras' must be a non-empty list"),
@@ -160,6 +160,9 @@ def test_bad_yaml(example_path: Path, tmp_path: Path):
         ({"joint_names": "pelvis"}, "'joint_names' must be a non-empty list"),
         ({"joint_names": list(JOINT_NAMES[:14])}, "'joint_names' has 14 names"),
         ({"source": 3}, "'source' must be text"),
+        ({"fps": 1e-300}, "'fps' must be a frame rate from 0.01 to 10000"),
+        ({"UP": [0.0, 1.0, 0.0]}, r"unknown key\(s\) 'UP' \(did you mean 'up'\?\)"),
+        ({"fsp": 30.0}, r"unknown key\(s\) 'fsp' \(did you mean 'fps'\?\)"),
     ],
 )
 def test_bad_metadata(example_path: Path, tmp_path: Path, changes, message):
@@ -168,6 +171,15 @@ def test_bad_metadata(example_path: Path, tmp_path: Path, changes, message):
     with pytest.raises(SequenceError, match=message) as info:
         load_sequence(root)
     assert "sequence.yaml" in str(info.value)
+
+
+def test_unknown_metadata_key_warns(example_path: Path, tmp_path: Path):
+    """A key like no known one is the user's own metadata: read past with a warning naming it."""
+    root = make_copy(example_path, tmp_path)
+    edit_meta(root, operator="jd", notes="take 3")
+    with pytest.warns(UserWarning, match=r"sequence\.yaml: ignoring unknown key\(s\) \['operator', 'notes'\]"):
+        seq = load_sequence(root)
+    assert seq.fps == 30.0
 
 
 def test_joint_names_without_ground_truth(example_path: Path, tmp_path: Path):
@@ -333,7 +345,7 @@ def test_write_sequence_checks_inputs(example_path: Path, tmp_path: Path):
         write_sequence(tmp_path / "a", name="a", fps=1, cameras=example.cameras, images=[frame, frame[:2]])
     with pytest.raises(ValueError, match="no frames"):
         write_sequence(tmp_path / "b", name="b", fps=1, cameras=example.cameras, images=[])
-    with pytest.raises(ValueError, match="'fps' must be a positive number"):
+    with pytest.raises(ValueError, match="'fps' must be a frame rate"):
         write_sequence(tmp_path / "c", name="c", fps=0, cameras=example.cameras, images=[frame])
     with pytest.raises(ValueError, match=r"joints: expected finite \(frames, 15, 3\)"):
         write_sequence(
