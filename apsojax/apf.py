@@ -14,10 +14,11 @@ Per frame, ``M = apf_layers`` annealing layers of ``N = apf_particles`` whole-bo
    its fittest particle (``"best"``).
 
 ``M · N`` evaluations (plus 1: the estimate's own whole-body fitness, as the PSO frames count it); the default
-10 × 834 = 8340 matches HPSO's 12 × 10 × 61 + its trunk search's 10 × 34 + its whole-body search's 20 × 34
-(10 × 732, the hierarchy's 7320 alone, before session 12). The loop over layers is a ``lax.scan`` and the bisection a
-``lax.fori_loop``, so a frame compiles once per configuration and trials are a ``vmap`` axis, as in
-`apsojax.track`; `apf_frame` has `track.track_frame`'s signature and types, so the driver only dispatches.
+10 × 843 = 8430 matches HPSO's 8426: 12 × 10 × 61 + its trunk search's 10 × 34 + its whole-body search's 20 × 34
++ the limb library's 85 (10 × 732, the hierarchy's 7320 alone, before session 12; 10 × 834 in session 12). The
+loop over layers is a ``lax.scan`` and the bisection a ``lax.fori_loop``, so a frame compiles once per
+configuration and trials are a ``vmap`` axis, as in `apsojax.track`; `apf_frame` has `track.track_frame`'s
+signature and types, so the driver only dispatches.
 
 # NOTE: choices the papers leave open (or this code makes differently), and why:
 # * Fitness → weights: the Balan et al. fitness (edge + silhouette terms, each a mean squared difference in

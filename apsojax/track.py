@@ -47,6 +47,11 @@ searched once more with the limbs held in the world (`apsojax.keypose.keep_limbs
 score: the move that undoes a coupled trunk drift (pelvis pitched, torso and thighs compensating) that no
 single Table 2 step can (RESULTS §14, §16).
 
+The limb library (issue 9; ``limb_hypotheses``, `apsojax.limbs`): the whole-body search after each pass also
+scores, every frame, each limb set to each configuration of a fixed library (the rest of the body as estimated),
+and starts one particle on each limb's best one where it beats the estimate: a kicking leg or a punching arm
+that left every box within a frame or two is put back where the images show it (RESULTS §22).
+
 Lost-track detection and recovery (issue 9): the whole-body fitness of the frame's estimate is compared with
 its running statistics (`adaptive.RunningStats`); more than `lost_k` deviations worse is *lost*. A lost frame is
 searched once more, inside the same program (a ``lax.while_loop`` of passes, so under vmap the extra pass
@@ -68,7 +73,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray
 
-from . import adaptive, pso
+from . import adaptive, limbs, pso
 from .body import DOF_INDEX, N_DOF, SEGMENT_NAMES, fk, joint_positions
 from .cameras import Cameras
 from .fitness import (
@@ -130,22 +135,26 @@ class TrackerConfig:
       whole body (`body_search`, `body_particles` particles; ours, not in the paper: RESULTS §20.4, §21). On by
       default for every hierarchy of more than one step (a flat hierarchy's one search is that search already);
       ``False`` (or `hpso_paper`'s settings) for the paper's algorithm.
+    - `limb_hypotheses`: the whole-body search also tries each limb's configurations from a fixed library
+      (`apsojax.limbs`: 84 whole-body evaluations a frame) and starts a particle on each limb's best one that
+      beats the estimate: the fast limb that left every box (a kick, a punch). Needs `body_refine` and more
+      than 4 `body_particles`.
     - `fitness`: the kernel's `FitnessConfig`.
     - `max_iterations`: static cap on PSO moves per search (the schedule stops at 60 for A = 2); a search it
       cuts short is recorded (`FrameRecord.result`).
     - `partial`: evaluate per particle only the segments a step moves (the rest of the scored body is a
       constant for the step, evaluated once at its start; same values up to float rounding). 2d sampler and
       hierarchies of more than one step only; otherwise every scored segment is evaluated.
-    - `apf_layers`, `apf_particles`: the APF's annealing layers and particles per layer (10 × 834: HPSO's
+    - `apf_layers`, `apf_particles`: the APF's annealing layers and particles per layer (10 × 843: HPSO's
       evaluations per frame); `apf_estimate`: its estimate, ``"mean"`` (weighted, Balan et al.) or ``"best"``;
       `apf_noise`: its diffusion, ``"schedule"`` (σ₀ α^{m/2}) or ``"particles"`` (α × the particles' covariance).
     """
 
     method: Literal["apso", "hpso", "pso", "apf"] = "apso"
     n_particles: int = dataclasses.field(default=10, metadata={"ge": 2, "le": 100_000})
-    # 131: HPSO's 8341 evaluations a frame (12 x 10 x 61, trunk and whole-body searches 10 x 34 + 20 x 34, + 1):
-    # 131 x 61 + the flat search's own trunk search 10 x 34 + 1 = 8332
-    flat_particles: int = dataclasses.field(default=131, metadata={"ge": 2, "le": 100_000})
+    # 133: HPSO's 8426 evaluations a frame (12 x 10 x 61, trunk and whole-body searches 10 x 34 + 20 x 34, the
+    # limb library's 84 + 1, + 1): 133 x 61 + the flat search's own trunk search 10 x 34 + 1 = 8454 (132: 8393)
+    flat_particles: int = dataclasses.field(default=133, metadata={"ge": 2, "le": 100_000})
     scoring: Literal["placed", "whole"] = "placed"
     predict: Literal["none", "velocity", "damped", "ar"] = "none"
     anchor: Literal["none", "centroid", "torso"] = "centroid"
@@ -154,12 +163,13 @@ class TrackerConfig:
     trunk_refine: Literal["none", "whole", "placed", "hips"] = "placed"
     trunk_torso: Literal["free", "held"] = "free"
     body_refine: bool = True
+    limb_hypotheses: bool = True
     body_particles: int = dataclasses.field(default=20, metadata={"ge": 2, "le": 100_000})
     fitness: FitnessConfig = FitnessConfig()
     max_iterations: int = dataclasses.field(default=200, metadata={"ge": 1, "le": 100_000})
     partial: bool = True
     apf_layers: int = dataclasses.field(default=10, metadata={"ge": 1, "le": 1000})
-    apf_particles: int = dataclasses.field(default=834, metadata={"ge": 2, "le": 1_000_000})
+    apf_particles: int = dataclasses.field(default=843, metadata={"ge": 2, "le": 1_000_000})
     apf_estimate: Literal["mean", "best"] = "mean"
     apf_noise: Literal["schedule", "particles"] = "particles"
 
@@ -677,9 +687,29 @@ def body_search(
     A = params.trunk_inertia
     box, bounds = _refine_box(params, dof_half_ranges(hier), body.lower, body.upper, pose)
     fn = lambda X, _: swarm_fitness(m, cams, obs, X, None, config.fitness)  # noqa: E731
-    swarm = pso.init_swarm(key, pose, box, bounds, config.body_particles, include_centre=True)
+    extra = jnp.int32(0)
+    n_limbs = len(limbs.LIMBS)
+    if config.limb_hypotheses and config.body_particles > n_limbs:
+        # each limb's best library configuration (`apsojax.limbs`), where it beats ``pose`` on the whole body,
+        # is particle 1 + limb, the bounds widened to contain it (as the velocity particle's are)
+        cands, limb = limbs.candidates(pose, body.lower, body.upper)
+        f = swarm_fitness(m, cams, obs, jnp.concatenate([pose[None], cands]), None, config.fitness)
+        per_limb = jnp.where(limb[None, :] == jnp.arange(n_limbs)[:, None], f[None, 1:], jnp.inf)
+        best = jnp.argmin(per_limb, axis=1)
+        use = per_limb[jnp.arange(n_limbs), best] < f[0]
+        hyp = cands[best]
+        bounds = pso.Bounds(
+            jnp.minimum(bounds.lower, jnp.min(jnp.where(use[:, None], hyp, jnp.inf), axis=0)),
+            jnp.maximum(bounds.upper, jnp.max(jnp.where(use[:, None], hyp, -jnp.inf), axis=0)),
+        )
+        swarm = pso.init_swarm(key, pose, box, bounds, config.body_particles, include_centre=True)
+        seeded = swarm.x.at[1 : 1 + n_limbs].set(jnp.where(use[:, None], hyp, swarm.x[1 : 1 + n_limbs]))
+        swarm = swarm._replace(x=seeded)
+        extra = jnp.int32(f.shape[0])
+    else:
+        swarm = pso.init_swarm(key, pose, box, bounds, config.body_particles, include_centre=True)
     sol = pso.minimise(fn, pso.PSO(params.pso.with_inertia(A), config.max_iterations), swarm, bounds)
-    return sol.x, sol.n_evaluations
+    return sol.x, sol.n_evaluations + extra
 
 
 class _Pass(NamedTuple):

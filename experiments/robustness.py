@@ -63,6 +63,7 @@ _PAPER = {
     "hpso.box_growth": 0.0,
     "tracker.trunk_refine": "none",
     "tracker.body_refine": False,
+    "tracker.limb_hypotheses": False,
 }
 VARIANTS: dict[str, dict] = {
     "hpso": {"tracker.method": "hpso"},  # Table 2, A = 2, with the library's defaults (anchor, growth, recovery)

@@ -8,6 +8,7 @@ from apsojax import TABLE2, Hierarchy, Step, Tracker, TrackerConfig
 from apsojax.calibrate import resolve_body
 from apsojax.config import load_config
 from apsojax.fitness import FitnessConfig
+from apsojax.limbs import n_candidates
 from apsojax.track import FrameRecord
 
 TINY_FIT = FitnessConfig(silhouette="paper", surface_points=100, edge_points=100, coverage_points=32)
@@ -54,7 +55,7 @@ def test_a_four_step_hierarchy_tracks_the_example_end_to_end(example_seq, exampl
     res = runs[True]
     assert res.quality.shape == (2, 4, 4) and res.result.shape == (2, 4, 4)
     # + the trunk and whole-body searches (A = 0.5)
-    np.testing.assert_array_equal(res.evaluations, 4 * 10 * 61 + 10 * 34 + 20 * 34 + 1)
+    np.testing.assert_array_equal(res.evaluations, 4 * 10 * 61 + 10 * 34 + 20 * 34 + n_candidates() + 1 + 1)
     np.testing.assert_array_equal(res.result, 0)
     # partial evaluation follows the user's steps: the same search as evaluating every scored segment. The two
     # programs' fitness values agree to float rounding (tests/test_partial.py checks the values themselves);

@@ -16,13 +16,14 @@ from apsojax import Tracker, TrackerConfig, TrackerParams
 from apsojax.adaptive import Thresholds, derive_thresholds
 from apsojax.body import BodyDims
 from apsojax.fitness import FitnessConfig
+from apsojax.limbs import n_candidates
 
 # the same static configuration as tests/test_cli.py's, so the compiled programs are shared in a session
 TINY_FIT = FitnessConfig(silhouette="paper", surface_points=100, edge_points=100, coverage_points=32)
 N = 4  # particles
 STEPS = 12
 TRUNK = N * 34  # the trunk search after the hierarchy (tracker.trunk_refine; A = 0.5: 33 moves + the initial swarm)
-BODY = 20 * 34  # the whole-body search after it (tracker.body_refine, body_particles 20; A = 0.5 too)
+BODY = 20 * 34 + n_candidates() + 1  # the whole-body search (body_particles 20; A = 0.5) and the limb library
 
 
 def _tracker(seq, method, **kw):
@@ -148,7 +149,7 @@ def test_flat_pso_baseline(example_seq, frames):
     tr = _tracker(example_seq, "pso")
     assert tr.hierarchy.n_steps == 1 and tr.hierarchy.max_dofs == 31
     _, rec = tr.step(tr.init(pose0, 1, 0), obs[1])
-    assert int(rec.evaluations[0]) == 131 * 61 + TRUNK + 1  # the trunk search (the steps' N particles), no body search
+    assert int(rec.evaluations[0]) == 133 * 61 + TRUNK + 1  # the trunk search (the steps' N particles), no body search
     assert np.all(np.isfinite(np.asarray(rec.pose)))
 
 
@@ -205,7 +206,7 @@ def test_a_search_cut_short_shows_in_the_record(example_seq, frames):
 
     np.testing.assert_array_equal(np.asarray(rec.result), RESULTS.max_iterations_reached)
     # the trunk and whole-body searches' 33 moves are cut to 20 too
-    assert int(rec.evaluations[0]) == (STEPS + 1) * N * 21 + 20 * 21 + 1
+    assert int(rec.evaluations[0]) == (STEPS + 1) * N * 21 + 20 * 21 + n_candidates() + 1 + 1
 
 
 def _jump(states, dx):

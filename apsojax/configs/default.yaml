@@ -11,7 +11,7 @@
 tracker:                      # static choices: changing one recompiles the frame program
   method: apso                # apso (adaptive, §6) | hpso (12-step hierarchy at A = 2, §5) | pso (flat 31-D search) | apf (annealed particle filter baseline)
   n_particles: 10             # swarm size of every hierarchical step (paper §7: 10)
-  flat_particles: 131         # swarm size of the flat pso baseline (ours: 131 gives HPSO's 8341 evaluations per frame)
+  flat_particles: 133         # swarm size of the flat pso baseline (ours: 133 gives 8454, HPSO's 8426 evaluations per frame to 0.3%)
   scoring: placed             # segments a step scores: placed (those placed so far; ours) | whole (every segment, the paper's)
   predict: none               # swarm centre: none (last estimate; the paper's) | velocity | damped (x hpso.damping) | ar (AR(1) fitted online, §8)
   anchor: centroid            # root position: centroid (moves with the triangulated silhouette centroid; ours) | torso (the centroid of the silhouette in the last estimate's trunk band) | none (with predict)
@@ -20,11 +20,12 @@ tracker:                      # static choices: changing one recompiles the fram
   trunk_refine: placed        # after each pass: the trunk's 8 DOFs searched once more, limbs held in the world: placed (scored as the trunk steps; ours) | hips (and the thighs) | whole | none (Table 2 alone)
   trunk_torso: free           # the trunk search's torso: free (its DOFs searched as they are) | held (the pelvis turns under a torso kept in the world, plus the torso's own move; ours; with trunk_refine hips: walks 1-3 mm better, a kick 11 mm worse, RESULTS §20)
   body_refine: true           # after each pass: all 31 DOFs searched once more together on the whole body (ours; hierarchies of 2+ steps; the suite: -3 mm, 13 of 14 better, RESULTS §21)
+  limb_hypotheses: true       # body_refine: each limb's best configuration from a fixed library (apsojax/limbs.py, 84 evaluations a frame) starts a particle where it beats the estimate (ours; the kicks and punches, RESULTS §22)
   body_particles: 20          # body_refine: its swarm size (box: the A = 2 box x hpso.trunk_inertia / 2; 20 x 33 moves: ~680 evaluations a pass)
   max_iterations: 200         # static cap on PSO moves per search (ours; the schedule itself stops at 60 for A = 2)
   partial: true               # evaluate per particle only the segments a step moves (same values, ~2.5x faster; 2d sampler)
-  apf_layers: 10              # apf: annealing layers per frame (ours: 10 x 834 particles = HPSO's 8340 evaluations per frame)
-  apf_particles: 834          # apf: whole-body particles per layer (10 x 834: HPSO's evaluations per frame)
+  apf_layers: 10              # apf: annealing layers per frame (ours: 10 x 843 particles = 8430, HPSO's 8426 evaluations per frame)
+  apf_particles: 843          # apf: whole-body particles per layer (10 x 843: HPSO's evaluations per frame)
   apf_noise: particles        # apf: diffusion after layer 0: particles (survival x the layer's weighted particle covariance, D&R's adaptive diffusion) | schedule (std spread x half-range x survival^(layer/2), fixed)
   apf_estimate: mean          # apf: the frame's estimate: mean (weighted mean of the last layer, Balan et al. 2005) | best (its fittest particle)
 
