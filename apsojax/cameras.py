@@ -31,6 +31,7 @@ __all__ = [
     "NEAR_MM",
     "CalibrationError",
     "Cameras",
+    "check_in_view",
     "coincident_cameras",
     "distort",
     "in_image",
@@ -326,6 +327,22 @@ def coincident_cameras(
             if np.linalg.norm(centres[i] - centres[j]) <= mm and angle <= degrees:
                 pairs.append((names[i], names[j]))
     return pairs
+
+
+def check_in_view(cams: Cameras, joints: ArrayLike, what: str, where: str) -> None:
+    """Raise ValueError unless the body is seen: at least 8 of its 15 ``joints`` in front of and inside the image
+    of two cameras or more (`where`: the calibration's file, for the message). A hostile review tracked a rig
+    whose every camera faced away (R and t flipped), and one with t in metres, to "complete" runs of fitness 2."""
+    uv, valid = project(cams, np.asarray(joints, np.float32))
+    inside = np.asarray(valid & in_image(cams, uv)).sum(-1)  # per camera, of 15
+    seen = int((inside >= 8).sum())
+    if seen < 2:
+        counts = ", ".join(f"{n} {int(k)}" for n, k in zip(cams.names, inside))
+        raise ValueError(
+            f"{where}: the body at {what} is in view of {seen} camera(s) (joints in front of the camera and "
+            f"inside its image, of 15: {counts}); tracking needs 2 or more. Check R and t (world to camera, t in "
+            "mm, as DATASET.md) and the joints' units"
+        )
 
 
 def coincident_message(pairs: list[tuple[str, str]]) -> str:

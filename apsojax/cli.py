@@ -329,20 +329,12 @@ def _check_in_view(seq, joints, what: str) -> None:
     """The body to start from must be seen: at least half its 15 joints in front of and inside the image of two
     cameras or more. A hostile review tracked a rig whose every camera faced away (R and t flipped), and one with
     t in metres (cameras 5 mm from the origin), to exit 0 with fitness 2 in every frame."""
-    import numpy as np
+    from .cameras import check_in_view
 
-    from .cameras import in_image, project
-
-    uv, valid = project(seq.cameras, np.asarray(joints, np.float32))
-    inside = np.asarray(valid & in_image(seq.cameras, uv)).sum(-1)  # per camera, of 15
-    seen = inside >= 8
-    if int(seen.sum()) < 2:
-        counts = ", ".join(f"{n} {int(k)}" for n, k in zip(seq.cameras.names, inside))
-        raise CLIError(
-            f"{Path(seq.path) / 'calibration.yaml'}: the body at {what} is in view of {int(seen.sum())} camera(s) "
-            f"(joints in front of the camera and inside its image, of 15: {counts}); tracking needs 2 or more. "
-            "Check R and t (world to camera, t in mm, as DATASET.md) and the joints' units"
-        )
+    try:
+        check_in_view(seq.cameras, joints, what, str(Path(seq.path) / "calibration.yaml"))
+    except ValueError as e:
+        raise CLIError(str(e)) from None
 
 
 def _keypoint_folder(seq, keypoints) -> str | None:

@@ -20,8 +20,8 @@ import numpy as np
 
 from . import adaptive
 from .apf import apf_frame
-from .body import Body
-from .cameras import Cameras
+from .body import Body, joint_positions
+from .cameras import Cameras, check_in_view
 from .fitness import Observations, make_model
 from .hierarchy import Hierarchy
 from .results import TrackResult
@@ -356,7 +356,10 @@ class Tracker:
         stop = seq.n_frames if stop is None else stop
         if state is None:
             pose0 = self.pose_from_ground_truth(seq, start) if pose0 is None else pose0
-            state = self.init(pose0, trials, seed, key=key)
+            state = self.init(pose0, trials, seed, key=key)  # checks the pose
+            # on the host, before any frame compiles: a rig that sees no body would "track" fitness 2 to the end
+            joints0 = joint_positions(self.body, jnp.asarray(pose0, jnp.float32))
+            check_in_view(self.cameras, joints0, f"frame {start}", f"{getattr(seq, 'path', 'the sequence')}")
         trials = int(state.pose.shape[0])
         first = start + 1 if first is None else first
         groups = [slice(0, trials)] if batch else [slice(i, i + 1) for i in range(trials)]

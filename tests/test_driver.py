@@ -199,3 +199,23 @@ def test_prefetched_observations_keep_order_and_surface_errors(example_seq, exam
     assert seen == [1, 2] and asked[:3] == [1, 2, 3] and 4 not in seen
     alone = tr.run(example_seq, trials=1, stop=3, progress=False, prefetch=0)  # in series: the same frames
     assert alone.frames.tolist() == [1, 2]
+
+
+def test_run_refuses_a_rig_that_sees_no_body(example_seq, example_gt_poses):
+    """Every camera turned half a turn about its own y axis (it faces away): `Tracker.run` refuses before any
+    frame compiles, naming the sequence (the library as the command line: a hostile review's "complete" run of
+    fitness 2)."""
+    import numpy as np
+
+    from apsojax.body import BodyDims
+    from apsojax.cameras import Cameras
+
+    c = example_seq.cameras
+    flip = np.diag([-1.0, 1.0, -1.0])
+    away = Cameras(
+        c.names, c.image_size, c.K, c.dist, np.einsum("ij,cjk->cik", flip, c.R), np.einsum("ij,cj->ci", flip, c.t)
+    )
+    tr = Tracker(away, BodyDims.from_joints(np.asarray(example_seq.ground_truth[0])), TrackerConfig(fitness=TINY_FIT))
+    with pytest.raises(ValueError, match=r"the body at frame 0 is in view of 0 camera\(s\)") as e:
+        tr.run(example_seq, example_gt_poses[0], stop=2, progress=False)
+    assert str(example_seq.path) in str(e.value)
