@@ -608,7 +608,25 @@ def _read_run(path: Path) -> Run:
         m = np.load(_file(path, field), mmap_mode="r", allow_pickle=False)
         cols[field] = np.array(m[:k] if m.ndim == 1 else m[:, :k])
         del m
+    _check_shapes(path, cols, k)
     return Run(TrackResult(**cols), info["summary"], info)
+
+
+def _check_shapes(path: Path, cols: dict[str, np.ndarray], k: int) -> None:
+    """Every record holds the ``k`` frames summary.json counts, and every per-trial record the same trials; the
+    joints are (trials, frames, 15, 3) and the poses (trials, frames, 31). A hostile review's run folder with
+    records of different lengths (an array from another run copied in) was read to its shortest silently."""
+    trials = cols["poses"].shape[0] if cols["poses"].ndim >= 2 else None
+    for field, a in cols.items():
+        per_trial = field not in ("seconds", "frames")
+        got = a.shape[1] if per_trial and a.ndim >= 2 else a.shape[0] if not per_trial else None
+        if got != k:
+            raise ValueError(f"{_file(path, field)}: holds {got} frames, summary.json counts {k}")
+        if per_trial and a.shape[0] != trials:
+            raise ValueError(f"{_file(path, field)}: holds {a.shape[0]} trials, {_file(path, 'poses')} {trials}")
+    for field, tail in {"poses": "31", "joints": "15, 3"}.items():
+        if ", ".join(map(str, cols[field].shape[2:])) != tail:
+            raise ValueError(f"{_file(path, field)}: shape {cols[field].shape}, expected (trials, frames, {tail})")
 
 
 # ------------------------------------------------------------------------------------------------ reports

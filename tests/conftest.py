@@ -102,6 +102,7 @@ _SLOW_FIRST = (
     "test_lost_views.py",
     "test_pso.py",
     "test_apf.py",
+    "test_limbs.py",
     "test_body.py",
     "test_keypoints.py",
     "test_export.py",

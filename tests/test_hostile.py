@@ -1496,6 +1496,27 @@ CASES = [
         RUN + r"/poses\.npy: shape \(1, 1, 31\), but summary\.json says 2 frames",
     ),
     C(
+        "run-joints-other-trials",
+        run_array("joints.npy", lambda a: np.concatenate([a, a])),  # joints of a 2-trial run copied in
+        export,
+        1,
+        RUN + r"/joints\.npy: holds 2 trials, .*poses\.npy 1",
+    ),
+    C(
+        "run-record-short",
+        run_array("records/fitness.npy", lambda a: a[:, :1]),
+        export,
+        1,
+        RUN + r"/records/fitness\.npy: holds 1 frames, summary\.json counts 2",
+    ),
+    C(
+        "run-joints-shape",
+        run_array("joints.npy", lambda a: a[..., :2]),
+        export,
+        1,
+        RUN + r"/joints\.npy: shape \(1, 2, 15, 2\), expected \(trials, frames, 15, 3\)",
+    ),
+    C(
         "run-frames-beyond",
         run_array("records/frames.npy", lambda a: a + 5),
         overlay,
