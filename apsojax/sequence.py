@@ -421,7 +421,7 @@ class Sequence:
             raise SequenceError(f"{self._gt_file}: shape {gt.shape}, expected (frames, 15, 3) = {want}")
         if not (np.issubdtype(gt.dtype, np.floating) or np.issubdtype(gt.dtype, np.integer)):
             raise SequenceError(f"{self._gt_file}: expected a float array, got dtype {gt.dtype}")
-        a = np.asarray(gt)
+        a = np.asarray(gt, dtype=np.float64)  # float16's spread of 15 joints overflows to inf, with a warning
         if not np.isfinite(a).all():
             bad = np.argwhere(~np.isfinite(a).all(axis=2))
             raise SequenceError(

@@ -284,6 +284,18 @@ def test_one_nan_in_ground_truth(example_path: Path, tmp_path: Path):
         load_sequence(root)
 
 
+def test_float16_ground_truth_is_checked_without_overflow(example_path: Path, tmp_path: Path):
+    """A float16 ground truth whose joints span more than float16's 65504 (a hostile review: the spread's
+    overflow warning came before any message of ours); the suite turns warnings into errors."""
+    root = make_copy(example_path, tmp_path)
+    gt = np.load(root / "ground_truth" / "joints.npy").astype(np.float16)
+    gt[0, 0] = [-40000.0, 0.0, 0.0]
+    gt[0, 1] = [40000.0, 0.0, 0.0]
+    np.save(root / "ground_truth" / "joints.npy", gt)
+    seq = load_sequence(root)
+    assert seq.ground_truth.dtype == np.float32 and seq.ground_truth[0, 1, 0] == 40000.0
+
+
 def test_partial_backgrounds(example_path: Path, tmp_path: Path):
     root = make_copy(example_path, tmp_path, backgrounds=True)
     (root / "backgrounds" / "cam3.png").unlink()
