@@ -297,6 +297,7 @@ def test_body_search_refines_every_dof_on_the_whole_body_and_never_scores_worse(
     PSO over all 31 DOFs scores better than the start and comes closer to the truth; from the truth it scores no
     worse than the truth; it counts its evaluations (20 particles)."""
     from apsojax.fitness import swarm_fitness
+    from apsojax.limbs import n_candidates
     from apsojax.track import body_search
 
     tr = example_tracker
@@ -314,7 +315,8 @@ def test_body_search_refines_every_dof_on_the_whole_body_and_never_scores_worse(
     J = lambda p: np.asarray(joint_positions(tr.body, p))  # noqa: E731
     err = lambda p: float(np.linalg.norm(J(p) - J(truth), axis=1).mean())  # noqa: E731
     out, evals = search(problem, params, cfg, start, key)
-    assert int(evals) > 20 and int(evals) % 20 == 0
+    library = n_candidates() + 1  # the limb library's candidates and the start's own score (apsojax.limbs)
+    assert int(evals) > 20 + library and (int(evals) - library) % 20 == 0
     assert fit(out) < fit(start) - 0.005
     assert err(out) < err(start), (err(out), err(start))
     same, _ = search(problem, params, cfg, truth, key)
