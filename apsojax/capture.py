@@ -48,6 +48,7 @@ from .rigcal import (
     Calibration,
     CameraCalibration,
     calibration_report,
+    check_distinct,
     read_calibration,
     reprojection_errors,
     rig_geometry,
@@ -950,6 +951,7 @@ def import_capture(
     order = list(pairs)
     srcs = [found[s] for s in order]
     cals = [calib[pairs[s]] for s in order]
+    check_distinct(calib, cals)  # the cameras used: a stale copy among the unused ones does no harm
     notes: list[str] = []
     unused = [n for n in calib.names if n not in pairs.values()]
     if unused:

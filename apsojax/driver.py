@@ -359,7 +359,8 @@ class Tracker:
             state = self.init(pose0, trials, seed, key=key)  # checks the pose
             # on the host, before any frame compiles: a rig that sees no body would "track" fitness 2 to the end
             joints0 = joint_positions(self.body, jnp.asarray(pose0, jnp.float32))
-            check_in_view(self.cameras, joints0, f"frame {start}", f"{getattr(seq, 'path', 'the sequence')}")
+            where = f"{getattr(seq, 'path', 'the sequence')} (the tracker's cameras)"
+            check_in_view(self.cameras, joints0, f"frame {start}", where)
         trials = int(state.pose.shape[0])
         first = start + 1 if first is None else first
         groups = [slice(0, trials)] if batch else [slice(i, i + 1) for i in range(trials)]

@@ -117,8 +117,11 @@ def _finite(name: str, a: np.ndarray) -> np.ndarray:
 
 
 def _check_fps(fps) -> float:
-    if isinstance(fps, bool) or not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
-        raise ExportError(f"fps must be a positive frame rate, got {fps!r}")
+    from .sequence import FPS_RANGE
+
+    lo, hi = FPS_RANGE
+    if isinstance(fps, bool) or not (isinstance(fps, (int, float)) and math.isfinite(fps) and lo <= fps <= hi):
+        raise ExportError(f"fps must be a frame rate from {lo:g} to {hi:g}, got {fps!r}")
     return float(fps)
 
 

@@ -13,8 +13,8 @@ joints), not motions: no walk, kick or punch is assumed.
 
 # NOTE (why a library and not only detection): the issue names limb hypotheses as part of recovery, which runs
 # when the lost-track test fires. On the kicks the test does not fire (RESULTS §21.3: 0.0-0.2 frames a trial),
-# because the loss is gradual. Scoring the library every frame costs `n_candidates()` evaluations (84, about 1%
-# of an HPSO frame), so it needs no detector.
+# because the loss is gradual. Scoring the library every frame costs `n_candidates()` + 1 evaluations a pass
+# (85, about 1% of an HPSO frame; a recovery pass scores it again), so it needs no detector.
 """
 
 from __future__ import annotations

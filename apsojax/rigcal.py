@@ -54,6 +54,7 @@ __all__ = [
     "CameraCalibration",
     "Calibration",
     "calibration_report",
+    "check_distinct",
     "read_calibration",
     "reprojection_errors",
     "rig_geometry",
@@ -99,6 +100,7 @@ class Calibration:
     path: Path
     format: str
     cameras: tuple[CameraCalibration, ...]
+    where: str = ""  # the file(s) the poses come from, for messages (EasyMocap: extri.yml)
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -131,17 +133,22 @@ def _size(name: str, size: Any) -> tuple[int, int]:
     return int(w), int(h)
 
 
-def _unique(path: Path, cams: list[CameraCalibration], fmt: str) -> Calibration:
+def _unique(path: Path, cams: list[CameraCalibration], fmt: str, where: str | None = None) -> Calibration:
     if not cams:
         raise CalibrationError(f"{path}: no cameras found")
     names = [c.name for c in cams]
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         raise CalibrationError(f"{path}: camera name(s) {dup} given more than once")
-    pairs = coincident_cameras(names, [c.R for c in cams], [c.t for c in cams])
+    return Calibration(path, fmt, tuple(cams), where or str(path))
+
+
+def check_distinct(calib: Calibration, cams: SequenceABC[CameraCalibration]) -> None:
+    """Refuse two of ``cams`` (the cameras an import uses) at one place looking one way
+    (`apsojax.cameras.coincident_cameras`: one camera entered twice), naming the file that gives the poses."""
+    pairs = coincident_cameras([c.name for c in cams], [c.R for c in cams], [c.t for c in cams])
     if pairs:
-        raise CalibrationError(f"{path}: {coincident_message(pairs)}")
-    return Calibration(path, fmt, tuple(cams))
+        raise CalibrationError(f"{calib.where or calib.path}: {coincident_message(pairs)}")
 
 
 def read_toml(path: str | Path) -> Calibration:
@@ -235,7 +242,7 @@ def read_easymocap(path: str | Path) -> Calibration:
         except (TypeError, ValueError):
             raise CalibrationError(f"{extri}: camera {n!r}: T_{n} must be 3 numbers (metres)") from None
         cams.append(_camera(intri, n, K, dist, rot, t_mm, size))
-    return _unique(intri, cams, "easymocap")
+    return _unique(intri, cams, "easymocap", where=f"{extri} (with {intri.name})")
 
 
 def read_qualisys(path: str | Path) -> Calibration:

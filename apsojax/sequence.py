@@ -98,7 +98,13 @@ def _check_metadata(where: Path | str, data: Any) -> dict[str, Any]:
     unknown = [str(k) for k in data if k not in known]
     # a misspelled key (`Up:`, `joint_name:`) would silently fall back to its default: refuse it, naming the
     # key it resembles; any other key is the user's own metadata, kept out of the way with a warning
-    near = {k: difflib.get_close_matches(k.lower(), known, n=1, cutoff=0.65) for k in unknown}
+    # (matched against the known keys the file lacks: `source_fps:` beside `source:` is the user's own key; a
+    # key that differs from a known one only in case, `Up:` or `UP:`, is refused whichever others are there)
+    absent = [c for c in known if c not in data]
+    near = {
+        k: [k.lower()] if k.lower() in known else difflib.get_close_matches(k.lower(), absent, n=1, cutoff=0.65)
+        for k in unknown
+    }
     misspelled = {k: m[0] for k, m in near.items() if m}
     if misspelled:
         listed = ", ".join(f"{k!r} (did you mean {m!r}?)" for k, m in misspelled.items())

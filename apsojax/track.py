@@ -136,9 +136,9 @@ class TrackerConfig:
       default for every hierarchy of more than one step (a flat hierarchy's one search is that search already);
       ``False`` (or `hpso_paper`'s settings) for the paper's algorithm.
     - `limb_hypotheses`: the whole-body search also tries each limb's configurations from a fixed library
-      (`apsojax.limbs`: 84 whole-body evaluations a frame) and starts a particle on each limb's best one that
-      beats the estimate: the fast limb that left every box (a kick, a punch). Needs `body_refine` and more
-      than 4 `body_particles`.
+      (`apsojax.limbs`: 85 whole-body evaluations a pass, the estimate's own included) and starts a particle on
+      each limb's best one that beats the estimate: the fast limb that left every box (a kick, a punch). Needs
+      `body_refine` and more than 4 `body_particles` (one particle a limb besides the estimate's).
     - `fitness`: the kernel's `FitnessConfig`.
     - `max_iterations`: static cap on PSO moves per search (the schedule stops at 60 for A = 2); a search it
       cuts short is recorded (`FrameRecord.result`).
@@ -188,6 +188,11 @@ class TrackerConfig:
             raise ValueError(f"anchor must be 'none', 'centroid' or 'torso', got {self.anchor!r}")
         if self.n_particles < 2 or self.flat_particles < 2 or self.body_particles < 2:
             raise ValueError("a swarm needs at least 2 particles")
+        if self.body_refine and self.limb_hypotheses and self.body_particles <= len(limbs.LIMBS):
+            raise ValueError(
+                f"limb_hypotheses needs body_particles > {len(limbs.LIMBS)} (a particle a limb besides the estimate's),"
+                f" got {self.body_particles}; or limb_hypotheses: false"
+            )
         if self.max_iterations < 1:
             raise ValueError(f"max_iterations must be >= 1, got {self.max_iterations}")
         if self.apf_layers < 1 or self.apf_particles < 2:
@@ -694,6 +699,7 @@ def body_search(
         # is particle 1 + limb, the bounds widened to contain it (as the velocity particle's are)
         cands, limb = limbs.candidates(pose, body.lower, body.upper)
         f = swarm_fitness(m, cams, obs, jnp.concatenate([pose[None], cands]), None, config.fitness)
+        f = jnp.where(jnp.isnan(f), jnp.inf, f)  # a NaN (never expected) must not win argmin nor hide a limb
         per_limb = jnp.where(limb[None, :] == jnp.arange(n_limbs)[:, None], f[None, 1:], jnp.inf)
         best = jnp.argmin(per_limb, axis=1)
         use = per_limb[jnp.arange(n_limbs), best] < f[0]

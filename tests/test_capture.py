@@ -143,12 +143,6 @@ def test_opencv_calibration_through_the_existing_loader(tmp_path):
     np.testing.assert_allclose(got.cameras[2].t, np.asarray(cams.t[2]), rtol=1e-6)
 
 
-def _copy_first_camera(text: str) -> str:
-    """The TOML with its first camera's table repeated under another name (a copy-paste slip)."""
-    first = text[text.index("[int_cam01_img]") : text.index("[int_cam02_img]")]
-    return first.replace("[int_cam01_img]", "[copy]").replace('"int_cam01_img"', '"copy"') + text
-
-
 @pytest.mark.parametrize(
     "edit, message",
     [
@@ -159,7 +153,6 @@ def _copy_first_camera(text: str) -> str:
         (lambda s: s.replace("[int_cam02_img]", "[int_cam02_img"), r"could not parse as TOML"),
         (lambda s: s.replace("size = [ 1088.0", "size = [ 1088.5", 1), r"size must be two positive whole numbers"),
         (lambda s: s.replace("rotation = [ 1.678", "rotation = [ 'a', 1.678"), r"int_cam01_img.*R/rvec"),
-        (_copy_first_camera, r"cameras 'copy' and 'int_cam01_img' are one camera"),
     ],
 )
 def test_toml_errors_name_the_file(tmp_path, edit, message):
@@ -376,6 +369,26 @@ def test_size_reconciliation_refuses_a_guess(two_sizes):
     assert not (root / "seq").exists() and not list(root.glob(".seq*"))
     res = import_capture(vids, root / "calib.toml", root / "seq", fit="stretch", progress=False, background_frames=4)
     assert res.sequence.image_size == (96, 64) and res.cameras[1]["fit"] == "stretch: resized"
+
+
+def test_one_camera_entered_twice_is_refused_where_it_is_used(tmp_path):
+    """A TOML whose camera table was copied under another name (a copy-paste slip: one place, one direction):
+    importing both as cameras is refused naming the file; a copy no video uses does no harm."""
+    K = np.array([[80.0, 0, 47.5], [0, 80.0, 31.5], [0, 0, 1]])
+    _write_toml(tmp_path / "calib.toml", [("cam1", (96, 64), K), ("cam2", (96, 64), K)])
+    text = (tmp_path / "calib.toml").read_text()
+    first = text[: text.index("[cam2]")]
+    (tmp_path / "calib.toml").write_text(text + "\n" + first.replace("cam1", "copy"))
+    for name in ("cam1", "cam2", "copy"):
+        (tmp_path / "img" / name).mkdir(parents=True)
+        for t in range(3):
+            cv2.imwrite(str(tmp_path / "img" / name / f"{t:04d}.png"), _scene(96, 64, t // 2))
+    calib = tmp_path / "calib.toml"
+    with pytest.raises(CalibrationError, match=r"calib\.toml: cameras 'cam1' and 'copy' are one camera"):
+        import_capture(tmp_path / "img", calib, tmp_path / "seq", fps=30, progress=False)
+    assert not (tmp_path / "seq").exists()
+    res = import_capture(tmp_path / "img", calib, tmp_path / "seq2", fps=30, cameras=["cam1", "cam2"], progress=False)
+    assert res.sequence.camera_names == ("cam1", "cam2")
 
 
 def test_mixed_calibrated_sizes_are_padded(tmp_path):

@@ -530,7 +530,7 @@ CASES = [
     C("seq-key-case", edit_meta(Up=[0, 1, 0]), track, 1, SEQ + r": unknown key\(s\) 'Up' \(did you mean 'up'\?\)"),
     C(
         "seq-key-misspelled",
-        edit_meta(joint_name=["pelvis"]),
+        edit_meta(joint_names=_DROP, joint_name=["pelvis"]),
         track,
         1,
         SEQ + r": unknown key\(s\) 'joint_name' \(did you mean 'joint_names'\?\)",

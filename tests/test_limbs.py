@@ -6,6 +6,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from apsojax import Tracker, TrackerConfig, TrackerParams
 from apsojax.body import DOF_INDEX, Body, BodyDims, joint_positions
@@ -78,3 +79,15 @@ def test_a_lost_leg_comes_back_through_the_library(example_seq, example_gt_poses
     without, with_ = ankle_error(False), ankle_error(True)
     assert np.all(without > 400.0), without  # measured: ~700 mm
     assert np.all(with_ < 80.0), with_  # measured: ~37 mm
+    # from the truth no candidate wins: the search is the one without the library, bit for bit (the same swarm,
+    # bounds and moves), at 85 evaluations more
+    on, n_on = search(cfg, jnp.asarray(truth), jax.random.key(5))
+    off, n_off = search(dataclasses.replace(cfg, limb_hypotheses=False), jnp.asarray(truth), jax.random.key(5))
+    np.testing.assert_array_equal(np.asarray(on), np.asarray(off))
+    assert int(n_on) - int(n_off) == n_candidates() + 1
+
+
+def test_too_few_particles_for_the_library_is_refused():
+    with pytest.raises(ValueError, match=r"limb_hypotheses needs body_particles > 4"):
+        TrackerConfig(body_particles=4)
+    assert TrackerConfig(body_particles=4, limb_hypotheses=False).body_particles == 4

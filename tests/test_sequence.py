@@ -162,7 +162,7 @@ def test_bad_yaml(example_path: Path, tmp_path: Path):
         ({"source": 3}, "'source' must be text"),
         ({"fps": 1e-300}, "'fps' must be a frame rate from 0.01 to 10000"),
         ({"UP": [0.0, 1.0, 0.0]}, r"unknown key\(s\) 'UP' \(did you mean 'up'\?\)"),
-        ({"fsp": 30.0}, r"unknown key\(s\) 'fsp' \(did you mean 'fps'\?\)"),
+        ({"fps": None, "fsp": 30.0}, r"unknown key\(s\) 'fsp' \(did you mean 'fps'\?\)"),
     ],
 )
 def test_bad_metadata(example_path: Path, tmp_path: Path, changes, message):
@@ -176,8 +176,8 @@ def test_bad_metadata(example_path: Path, tmp_path: Path, changes, message):
 def test_unknown_metadata_key_warns(example_path: Path, tmp_path: Path):
     """A key like no known one is the user's own metadata: read past with a warning naming it."""
     root = make_copy(example_path, tmp_path)
-    edit_meta(root, operator="jd", notes="take 3")
-    with pytest.warns(UserWarning, match=r"sequence\.yaml: ignoring unknown key\(s\) \['operator', 'notes'\]"):
+    edit_meta(root, operator="jd", notes="take 3", source_fps=120)  # source_fps: near `source`, which is there
+    with pytest.warns(UserWarning, match=r"ignoring unknown key\(s\) \['operator', 'notes', 'source_fps'\]"):
         seq = load_sequence(root)
     assert seq.fps == 30.0
 

@@ -20,7 +20,7 @@ tracker:                      # static choices: changing one recompiles the fram
   trunk_refine: placed        # after each pass: the trunk's 8 DOFs searched once more, limbs held in the world: placed (scored as the trunk steps; ours) | hips (and the thighs) | whole | none (Table 2 alone)
   trunk_torso: free           # the trunk search's torso: free (its DOFs searched as they are) | held (the pelvis turns under a torso kept in the world, plus the torso's own move; ours; with trunk_refine hips: walks 1-3 mm better, a kick 11 mm worse, RESULTS §20)
   body_refine: true           # after each pass: all 31 DOFs searched once more together on the whole body (ours; hierarchies of 2+ steps; the suite: -3 mm, 13 of 14 better, RESULTS §21)
-  limb_hypotheses: true       # body_refine: each limb's best configuration from a fixed library (apsojax/limbs.py, 84 evaluations a frame) starts a particle where it beats the estimate (ours; the kicks and punches, RESULTS §22)
+  limb_hypotheses: true       # body_refine: each limb's best configuration from a fixed library (apsojax/limbs.py, 85 evaluations a pass) starts a particle where it beats the estimate (ours; the kicks and punches, RESULTS §22)
   body_particles: 20          # body_refine: its swarm size (box: the A = 2 box x hpso.trunk_inertia / 2; 20 x 33 moves: ~680 evaluations a pass)
   max_iterations: 200         # static cap on PSO moves per search (ours; the schedule itself stops at 60 for A = 2)
   partial: true               # evaluate per particle only the segments a step moves (same values, ~2.5x faster; 2d sampler)
