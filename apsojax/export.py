@@ -691,11 +691,21 @@ def load_run(run, *, fps: float | None = None, up=None) -> RunExport:
     fps, fps_from = value("fps", fps, "--fps")
     up, up_from = value("up", up, "--up")
     seq_path = recorded.get("path", "?")
-    if not isinstance(fps, (int, float)) or isinstance(fps, bool) or not math.isfinite(fps) or fps <= 0:
-        raise ExportError(
-            f"{summary}: the run records no valid frame rate of its sequence and {seq_path}/sequence.yaml cannot be "
-            "read; give --fps"
-        )
+    from .sequence import FPS_RANGE
+
+    lo, hi = FPS_RANGE
+    if not isinstance(fps, (int, float)) or isinstance(fps, bool) or not math.isfinite(fps) or not lo <= fps <= hi:
+        # name the place the bad value came from: summary.json's record, the sequence.yaml, or neither has one
+        if fps_from == "summary.json":
+            where = f"{summary}: the run's sequence.fps {fps!r:.40} is not a frame rate from {lo:g} to {hi:g}"
+        elif fps_from == "--fps":
+            where = f"fps {fps!r:.40}: not a frame rate from {lo:g} to {hi:g}"
+        elif fps is not None:
+            where = f"{seq_path}/sequence.yaml: 'fps' {fps!r:.40} is not a frame rate from {lo:g} to {hi:g}"
+        else:
+            where = f"{summary}: the run records no valid frame rate of its sequence and {seq_path}/sequence.yaml "
+            where += "cannot be read"
+        raise ExportError(f"{where}; give --fps")
     try:
         up = np.asarray(up, np.float64).reshape(3)
         _up_rotation(up)

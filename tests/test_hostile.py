@@ -1579,6 +1579,13 @@ CASES = [
         RUN + r"/summary\.json: the run records no valid frame rate of its sequence .*; give --fps",
     ),
     C(
+        "run-export-bad-fps",
+        summary(sequence={"fps": -30.0}),
+        export,
+        1,
+        RUN + r"/summary\.json: the run's sequence\.fps -30\.0 is not a frame rate from 0\.01 to 10000; give --fps",
+    ),
+    C(
         "run-export-out-in-run",
         None,
         lambda e: export(e, "--out", str(e.run / "joints.npy")),
