@@ -53,7 +53,7 @@ from .rigcal import (
     reprojection_errors,
     rig_geometry,
 )
-from .sequence import FPS_RANGE, Sequence, load_sequence, write_sequence
+from .sequence import FPS_TEXT, Sequence, frame_rate_ok, load_sequence, write_sequence
 
 __all__ = [
     "BACKGROUND_FRAMES",
@@ -126,7 +126,7 @@ class _Source:
                 raise CaptureError(f"{self.path}: OpenCV opened the video but could not decode its first frame")
             self.first = _grey(frame)
             self.count = int(n) if math.isfinite(n) and n >= 1 else None
-            self.fps = float(fps) if math.isfinite(fps) and FPS_RANGE[0] <= fps <= FPS_RANGE[1] else None
+            self.fps = float(fps) if frame_rate_ok(fps) else None
         h, w = self.first.shape
         self.size = (w, h)
 
@@ -936,10 +936,8 @@ def import_capture(
         raise CaptureError(f"background_frames must be a positive integer, got {background_frames!r}")
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise CaptureError(f"{out}: exists and is not an empty folder; give a new folder for the sequence")
-    if fps is not None and not (
-        isinstance(fps, int | float) and math.isfinite(fps) and FPS_RANGE[0] <= fps <= FPS_RANGE[1]
-    ):
-        raise CaptureError(f"fps must be a frame rate from {FPS_RANGE[0]:g} to {FPS_RANGE[1]:g}, got {fps!r}")
+    if fps is not None and not (isinstance(fps, int | float) and frame_rate_ok(fps)):
+        raise CaptureError(f"fps must be a frame rate {FPS_TEXT}, got {fps!r}")
     if up is not None:
         up_given = np.asarray(up, dtype=np.float64)
         if up_given.shape != (3,) or not np.isfinite(up_given).all() or not np.linalg.norm(up_given) > 0:

@@ -152,11 +152,10 @@ def _fps_arg(text: str) -> float:
         v = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"must be a number of frames per second, got {text!r}") from None
-    from .sequence import FPS_RANGE
+    from .sequence import FPS_TEXT, frame_rate_ok
 
-    lo, hi = FPS_RANGE
-    if not lo <= v <= hi:  # NaN and inf fail too
-        raise argparse.ArgumentTypeError(f"must be a frame rate from {lo:g} to {hi:g} per second, got {text}")
+    if not frame_rate_ok(v):
+        raise argparse.ArgumentTypeError(f"must be a frame rate {FPS_TEXT} per second, got {text}")
     return v
 
 

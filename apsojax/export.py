@@ -48,6 +48,7 @@ import numpy as np
 
 from .body import DOF_INDEX, DOF_NAMES, NODE_INDEX, NODES, Body, BodyDims, _up_rotation
 from .joints import JOINT_NAMES
+from .sequence import FPS_TEXT, frame_rate_ok
 
 __all__ = [
     "ExportError",
@@ -116,12 +117,14 @@ def _finite(name: str, a: np.ndarray) -> np.ndarray:
     return a
 
 
-def _check_fps(fps) -> float:
-    from .sequence import FPS_RANGE
+def _is_fps(fps) -> bool:
+    """A frame rate export writes: an int or float (not a bool) in `apsojax.sequence.FPS_RANGE`."""
+    return isinstance(fps, (int, float)) and not isinstance(fps, bool) and frame_rate_ok(fps)
 
-    lo, hi = FPS_RANGE
-    if isinstance(fps, bool) or not (isinstance(fps, (int, float)) and math.isfinite(fps) and lo <= fps <= hi):
-        raise ExportError(f"fps must be a frame rate from {lo:g} to {hi:g}, got {fps!r}")
+
+def _check_fps(fps) -> float:
+    if not _is_fps(fps):
+        raise ExportError(f"fps must be a frame rate {FPS_TEXT}, got {fps!r}")
     return float(fps)
 
 
@@ -691,17 +694,14 @@ def load_run(run, *, fps: float | None = None, up=None) -> RunExport:
     fps, fps_from = value("fps", fps, "--fps")
     up, up_from = value("up", up, "--up")
     seq_path = recorded.get("path", "?")
-    from .sequence import FPS_RANGE
-
-    lo, hi = FPS_RANGE
-    if not isinstance(fps, (int, float)) or isinstance(fps, bool) or not math.isfinite(fps) or not lo <= fps <= hi:
+    if not _is_fps(fps):
         # name the place the bad value came from: summary.json's record, the sequence.yaml, or neither has one
         if fps_from == "summary.json":
-            where = f"{summary}: the run's sequence.fps {fps!r:.40} is not a frame rate from {lo:g} to {hi:g}"
+            where = f"{summary}: the run's sequence.fps {fps!r:.40} is not a frame rate {FPS_TEXT}"
         elif fps_from == "--fps":
-            where = f"fps {fps!r:.40}: not a frame rate from {lo:g} to {hi:g}"
+            where = f"fps {fps!r:.40}: not a frame rate {FPS_TEXT}"
         elif fps is not None:
-            where = f"{seq_path}/sequence.yaml: 'fps' {fps!r:.40} is not a frame rate from {lo:g} to {hi:g}"
+            where = f"{seq_path}/sequence.yaml: 'fps' {fps!r:.40} is not a frame rate {FPS_TEXT}"
         else:
             where = f"{summary}: the run records no valid frame rate of its sequence and {seq_path}/sequence.yaml "
             where += "cannot be read"

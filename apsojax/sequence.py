@@ -57,6 +57,15 @@ FPS_RANGE = (0.01, 10_000.0)
 """Frame rates a sequence may have (frames per second): a capture's, from a time lapse to a high-speed camera.
 Beyond them the number is a mistake (a period for a rate, a stray exponent) that export would write as the
 TRC/BVH rate."""
+FPS_TEXT = f"from {FPS_RANGE[0]:g} to {FPS_RANGE[1]:g}"
+
+
+def frame_rate_ok(fps: float) -> bool:
+    """Whether the number ``fps`` is a frame rate a sequence may have (`FPS_RANGE`; NaN and inf are not). The
+    callers check that it is a number, each as its input needs."""
+    return math.isfinite(fps) and FPS_RANGE[0] <= fps <= FPS_RANGE[1]
+
+
 MAX_WORLD_MM = 1.0e7
 """Ground-truth coordinates beyond ±10 km are refused: not millimetres of a capture volume (and float32 keeps
 a millimetre's precision only to ~16 km)."""
@@ -120,10 +129,8 @@ def _check_metadata(where: Path | str, data: Any) -> dict[str, Any]:
         # the name goes into file names (export's RUN/export/<name>_trial0.trc): a path would write elsewhere
         raise SequenceError(f"{where}: 'name' must not contain '/', '\\' or NUL nor be '.' or '..', got {name!r:.80}")
     fps = data["fps"]
-    if not _is_number(fps) or not math.isfinite(fps) or not FPS_RANGE[0] <= fps <= FPS_RANGE[1]:
-        raise SequenceError(
-            f"{where}: 'fps' must be a frame rate from {FPS_RANGE[0]:g} to {FPS_RANGE[1]:g}, got {fps!r:.80}"
-        )
+    if not _is_number(fps) or not frame_rate_ok(fps):
+        raise SequenceError(f"{where}: 'fps' must be a frame rate {FPS_TEXT}, got {fps!r:.80}")
     frames = data["frames"]
     if not isinstance(frames, numbers.Integral) or isinstance(frames, bool) or frames <= 0:
         raise SequenceError(f"{where}: 'frames' must be a positive integer, got {frames!r:.80}")
