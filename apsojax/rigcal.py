@@ -140,7 +140,7 @@ def _unique(path: Path, cams: list[CameraCalibration], fmt: str, where: str | No
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         raise CalibrationError(f"{path}: camera name(s) {dup} given more than once")
-    return Calibration(path, fmt, tuple(cams), where or str(path))
+    return Calibration(path, fmt, tuple(cams), where or "")
 
 
 def check_distinct(calib: Calibration, cams: SequenceABC[CameraCalibration]) -> None:

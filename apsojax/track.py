@@ -692,9 +692,10 @@ def body_search(
     A = params.trunk_inertia
     box, bounds = _refine_box(params, dof_half_ranges(hier), body.lower, body.upper, pose)
     fn = lambda X, _: swarm_fitness(m, cams, obs, X, None, config.fitness)  # noqa: E731
-    extra = jnp.int32(0)
     n_limbs = len(limbs.LIMBS)
-    if config.limb_hypotheses and config.body_particles > n_limbs:
+    library = config.limb_hypotheses and config.body_particles > n_limbs  # static
+    extra = jnp.int32(0)
+    if library:
         # each limb's best library configuration (`apsojax.limbs`), where it beats ``pose`` on the whole body,
         # is particle 1 + limb, the bounds widened to contain it (as the velocity particle's are)
         cands, limb = limbs.candidates(pose, body.lower, body.upper)
@@ -708,12 +709,11 @@ def body_search(
             jnp.minimum(bounds.lower, jnp.min(jnp.where(use[:, None], hyp, jnp.inf), axis=0)),
             jnp.maximum(bounds.upper, jnp.max(jnp.where(use[:, None], hyp, -jnp.inf), axis=0)),
         )
-        swarm = pso.init_swarm(key, pose, box, bounds, config.body_particles, include_centre=True)
+        extra = jnp.int32(f.shape[0])
+    swarm = pso.init_swarm(key, pose, box, bounds, config.body_particles, include_centre=True)
+    if library:
         seeded = swarm.x.at[1 : 1 + n_limbs].set(jnp.where(use[:, None], hyp, swarm.x[1 : 1 + n_limbs]))
         swarm = swarm._replace(x=seeded)
-        extra = jnp.int32(f.shape[0])
-    else:
-        swarm = pso.init_swarm(key, pose, box, bounds, config.body_particles, include_centre=True)
     sol = pso.minimise(fn, pso.PSO(params.pso.with_inertia(A), config.max_iterations), swarm, bounds)
     return sol.x, sol.n_evaluations + extra
 
