@@ -124,13 +124,14 @@ class TrackerConfig:
     - `trunk_refine`: after each pass's hierarchy, search the trunk's 8 DOFs (root position and orientation,
       torso) once more with the limbs keeping their world directions (`trunk_search`), scored on the whole body
       (``"whole"``), on the segments the hierarchy's trunk steps score (``"placed"``) or on those and the thighs
-      (``"hips"``: a pelvis turned under a still torso moves the hip joints, which only the legs show);
-      ``"none"``: off.
-    - `trunk_torso`: the trunk search's torso DOFs as they are (``"free"``) or ``"held"``: the pelvis turns under
-      a torso kept in the world (`apsojax.keypose.hold_torso`; a walk's pelvis yaws and rolls against its
-      torso), plus each particle's own torso move. Not the default: with ``"hips"`` it is better on 11 of 14
-      suite sequences (walks, jog, run by 1-3 mm), worse on a kick (+11 mm) and flat over the suite (RESULTS
-      §20).
+      (``"hips"``, the default: a pelvis turned under a still torso moves the hip joints, which only the legs
+      show); ``"none"``: off.
+    - `trunk_torso`: the trunk search's torso DOFs as they are (``"free"``) or ``"held"`` (the default): the
+      pelvis turns under a torso kept in the world (`apsojax.keypose.hold_torso`; a walk's pelvis yaws and rolls
+      against its torso), plus each particle's own torso move. With ``"hips"``: before the limb library it
+      traded a kick (+11 mm) for the walks (RESULTS §20.3); with it, 10 trials a sequence, −0.7 mm [−2.2, +0.8]
+      over the suite, the walks, the jog and the run 0.4-3.1 mm better (intervals clear of 0), no sequence worse
+      clear of 0, trial-frames above 100 mm 18 → 7 (§23.1). ``"placed"`` + ``"free"`` is sessions 8-13's.
     - `body_refine`: after each pass's hierarchy (and trunk search), every DOF searched once more together on the
       whole body (`body_search`, `body_particles` particles; ours, not in the paper: RESULTS §20.4, §21). On by
       default for every hierarchy of more than one step (a flat hierarchy's one search is that search already);
@@ -160,8 +161,10 @@ class TrackerConfig:
     anchor: Literal["none", "centroid", "torso"] = "centroid"
     recover: bool = True
     keypoint_pose: bool = True
-    trunk_refine: Literal["none", "whole", "placed", "hips"] = "placed"
-    trunk_torso: Literal["free", "held"] = "free"
+    # "hips" + "held" the default since session 14 (RESULTS §23.1: 10 trials a sequence, −0.7 mm over the suite,
+    # the walks, jog and run 0.4-3.1 mm better with intervals clear of 0, none worse clear of 0)
+    trunk_refine: Literal["none", "whole", "placed", "hips"] = "hips"
+    trunk_torso: Literal["free", "held"] = "held"
     body_refine: bool = True
     limb_hypotheses: bool = True
     body_particles: int = dataclasses.field(default=20, metadata={"ge": 2, "le": 100_000})
