@@ -161,8 +161,6 @@ class TrackerConfig:
     anchor: Literal["none", "centroid", "torso"] = "centroid"
     recover: bool = True
     keypoint_pose: bool = True
-    # "hips" + "held" the default since session 14 (RESULTS §23.1: 10 trials a sequence, −0.7 mm over the suite,
-    # the walks, jog and run 0.4-3.1 mm better with intervals clear of 0, none worse clear of 0)
     trunk_refine: Literal["none", "whole", "placed", "hips"] = "hips"
     trunk_torso: Literal["free", "held"] = "held"
     body_refine: bool = True
