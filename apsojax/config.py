@@ -150,6 +150,7 @@ class HPSOSettings:
     anchor_gain: float = _setting(_CREATE["anchor_gain"], ge=0, le=1)
     anchor_radius: float = _setting(_CREATE["anchor_radius"], gt=0)
     trunk_inertia: float = _setting(_CREATE["trunk_inertia"], gt=0, le=2)
+    motion_prior: float = _setting(_CREATE["motion_prior"], ge=0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -422,6 +423,7 @@ class RunConfig:
             anchor_radius=self.hpso.anchor_radius,
             trunk_inertia=self.hpso.trunk_inertia,
             escape_scale=self.apso.escape_scale,
+            motion_prior=self.hpso.motion_prior,
         )
 
     def tracker(self, seq, *, frame: int = 0, pose=None, dims=None, hierarchy=None):

@@ -242,6 +242,7 @@ class TrackerParams(eqx.Module):
     anchor_radius: Float[Array, ""]  # anchor="torso": the trunk band's half-width (mm)
     trunk_inertia: Float[Array, ""]  # trunk_refine: the trunk search's starting inertia A (its box: A/2 × Table 2's)
     escape_scale: Float[Array, ""]  # APSO: > 1: the escape search (a level 3 after w2) with the A = 2 box × this
+    motion_prior: Float[Array, ""]  # λ of the first pass's motion prior, λ Σ_d ((x_d − centre_d) / h_d)² (0: off)
 
     @classmethod
     def create(
@@ -270,6 +271,7 @@ class TrackerParams(eqx.Module):
         anchor_radius: float = 200.0,
         trunk_inertia: float = 0.5,
         escape_scale: float = 0.0,
+        motion_prior: float = 0.0,
     ) -> "TrackerParams":
         """Without ``thresholds`` (HPSO, PSO) τ0 = τ1 = −inf: a step never repeats. ``rule`` (APSO): ``"fixed"``
         uses ``thresholds`` (§6.2), ``"online"`` the running statistics; default: fixed when ``thresholds``
@@ -311,6 +313,7 @@ class TrackerParams(eqx.Module):
             anchor_radius=f(anchor_radius),
             trunk_inertia=f(trunk_inertia),
             escape_scale=f(escape_scale),
+            motion_prior=f(motion_prior),
         )
 
 
@@ -610,6 +613,21 @@ def _trunk_segments(hier: Hierarchy, hips: bool = False) -> tuple[int, ...]:
     return tuple(i for i, n in enumerate(SEGMENT_NAMES) if n in placed)
 
 
+class MotionPrior(NamedTuple):
+    """The first pass's motion prior (``hpso.motion_prior`` = λ; ours, not in the paper): a pose P costs
+    λ Σ_d ((P_d − centre_d) / h_d)² on top of its fitness, ``centre`` the frame's predicted pose (the swarms'
+    centre) and h_d the DOF's A = 2 half-range (Table 2's box, × ``range_scale``). Where the images cannot tell
+    two poses apart (an arm in front of the torso, RESULTS §23.5) it keeps the one nearer the prediction; a
+    move the images support costs little next to the fitness it gains."""
+
+    centre: Float[Array, " 31"]
+    inv_h: Float[Array, " 31"]  # 1 / h_d, 0 for a DOF no step moves
+    lam: Float[Array, ""]
+
+    def penalty(self, poses: Float[Array, "N 31"]) -> Float[Array, " N"]:
+        return self.lam * jnp.sum(jnp.square((poses - self.centre) * self.inv_h), axis=-1)
+
+
 def _refine_box(params: TrackerParams, half, lower, upper, x0) -> tuple[Float[Array, " D"], pso.Bounds]:
     """The box of the searches after a pass (`trunk_search`, `body_search`): the hierarchy's A = 2 half-ranges
     ``half`` × ``trunk_inertia`` / 2, and their bounds, the joint limits narrowed to `bound_factor` boxes around
@@ -620,7 +638,12 @@ def _refine_box(params: TrackerParams, half, lower, upper, x0) -> tuple[Float[Ar
 
 
 def trunk_search(
-    problem: Problem, params: TrackerParams, config: TrackerConfig, pose, key: PRNGKeyArray
+    problem: Problem,
+    params: TrackerParams,
+    config: TrackerConfig,
+    pose,
+    key: PRNGKeyArray,
+    prior: "MotionPrior | None" = None,
 ) -> tuple[Float[Array, " 31"], Int[Array, ""]]:
     """The trunk searched once more with the limbs held in the world (issue 9; not in the paper): one PSO over
     the 8 trunk DOFs (root position and orientation, torso: `apsojax.keypose.TRUNK_DOFS`) whose particles are
@@ -631,7 +654,8 @@ def trunk_search(
     keeps its world orientation as the pelvis turns (`apsojax.keypose.hold_torso`), plus the particle's own torso
     move. Its box is the hierarchy's A = 2 box of each DOF × ``trunk_inertia`` / 2, its starting
     inertia ``trunk_inertia``; particle 0 is ``pose``, so the result is never worse by that fitness; the swarm
-    has ``n_particles`` (the steps' size, also under the flat baseline). Returns the pose and the evaluations."""
+    has ``n_particles`` (the steps' size, also under the flat baseline); with ``prior``, its penalty of each
+    particle's whole pose is added to the fitness it minimises. Returns the pose and the evaluations."""
     # NOTE (RESULTS §14, §16): Table 2 moves the root position, its orientation and the torso one step at a
     # time, each scored with the limbs as they are. Where the trunk drifts (a pelvis pitched 40° forward with
     # the torso and both thighs compensating, the root slid 110 mm: kick_left) every single step prefers to
@@ -668,12 +692,17 @@ def trunk_search(
             # Table 2's position step, whose seg_index is the same 8 segments
             index = jnp.asarray(scored, jnp.int32)
             fixed = fixed_part(m, cams, obs, pose, w, index, jnp.ones(len(scored), bool), config.fitness)
-            fn = lambda X, _: partial_swarm_fitness(m, cams, obs, moved(X), fixed, config.fitness)  # noqa: E731
+            score = lambda P: partial_swarm_fitness(m, cams, obs, P, fixed, config.fitness)  # noqa: E731
         else:
             covered = coverage(m, cams, obs, pose, w <= 0) if config.fitness.silhouette == "symmetric" else None
-            fn = lambda X, _: swarm_fitness(m, cams, obs, moved(X), w, config.fitness, covered)  # noqa: E731
+            score = lambda P: swarm_fitness(m, cams, obs, P, w, config.fitness, covered)  # noqa: E731
     else:
-        fn = lambda X, _: swarm_fitness(m, cams, obs, moved(X), None, config.fitness)  # noqa: E731
+        score = lambda P: swarm_fitness(m, cams, obs, P, None, config.fitness)  # noqa: E731
+
+    def fn(X, _):
+        P = moved(X)
+        return score(P) if prior is None else score(P) + prior.penalty(P)
+
     swarm = pso.init_swarm(key, x0, box, bounds, config.n_particles, include_centre=True)
     sol = pso.minimise(fn, pso.PSO(params.pso.with_inertia(A), config.max_iterations), swarm, bounds)
     # particle 0 is `pose` itself (not keep_limbs(pose, pose), which rounds): unchanged unless beaten
@@ -682,17 +711,28 @@ def trunk_search(
 
 
 def body_search(
-    problem: Problem, params: TrackerParams, config: TrackerConfig, pose, key: PRNGKeyArray
+    problem: Problem,
+    params: TrackerParams,
+    config: TrackerConfig,
+    pose,
+    key: PRNGKeyArray,
+    prior: "MotionPrior | None" = None,
 ) -> tuple[Float[Array, " 31"], Int[Array, ""]]:
     """Every DOF searched once more together, scored on the whole body (``body_refine``; not in the paper): one
     PSO of ``body_particles`` over the 31 DOFs from ``pose`` (particle 0), box the hierarchy's A = 2 box ×
     ``trunk_inertia`` / 2. The coupled moves no single step makes (RESULTS §20: the whole-body searches, APF and
-    flat PSO, hold the punches and kicks the hierarchies lose). Returns the pose and the evaluations."""
+    flat PSO, hold the punches and kicks the hierarchies lose); with ``prior``, its penalty is added to the
+    fitness the swarm minimises (the library's candidates are picked on the fitness alone). Returns the pose and
+    the evaluations."""
     m, cams, obs, hier = problem.model, problem.cameras, problem.observations, problem.hierarchy
     body = m.body
     A = params.trunk_inertia
     box, bounds = _refine_box(params, dof_half_ranges(hier), body.lower, body.upper, pose)
-    fn = lambda X, _: swarm_fitness(m, cams, obs, X, None, config.fitness)  # noqa: E731
+
+    def fn(X, _):
+        f = swarm_fitness(m, cams, obs, X, None, config.fitness)
+        return f if prior is None else f + prior.penalty(X)
+
     n_limbs = len(limbs.LIMBS)
     library = config.limb_hypotheses and config.body_particles > n_limbs  # static
     extra = jnp.int32(0)
@@ -761,11 +801,15 @@ def track_frame(
     # the recovery pass widens the boxes of the steps that move the root (the limbs keep their A = 2 boxes)
     root_step = jnp.any(hier.dof_valid & (hier.dof_index < 6), axis=1)
 
-    def hierarchy_pass(start_pose, levels, scales, salt):
+    def hierarchy_pass(start_pose, levels, scales, salt, prior: MotionPrior):
         def step(pose, xs: StepInputs):
             lower = jnp.where(xs.dof_valid, body.lower[xs.dof_index], 0.0)
             upper = jnp.where(xs.dof_valid, body.upper[xs.dof_index], 0.0)
-            fn = _step_fitness(problem, pose, xs, fcfg, use_partial)
+            data = _step_fitness(problem, pose, xs, fcfg, use_partial)
+            # the motion prior of the step's DOFs (the others' terms are a constant of the step)
+            ref = jnp.where(xs.dof_valid, prior.centre[xs.dof_index], 0.0)
+            inv_h = jnp.where(xs.dof_valid, prior.inv_h[xs.dof_index], 0.0)
+            fn = lambda X, k: data(X, k) + prior.lam * jnp.sum(jnp.square((X - ref) * inv_h), axis=-1)  # noqa: E731
             full = xs.half_range * params.range_scale * xs.scale  # the A = 2 box
             floor = jnp.where(xs.dof_valid, jnp.minimum(grow[xs.dof_index], params.box_cap * full), 0.0)
 
@@ -843,6 +887,8 @@ def track_frame(
     f_dev = jnp.maximum(jnp.maximum(mem.fitness.dev, params.stats.floor), params.lost_floor * jnp.abs(mem.fitness.mean))
     kp_hyp, kp_ok, start0, kp_evals = _keypoint_start(problem, config, centre)
     use_kp = config.keypoint_pose and obs.keypoints is not None  # static: off, the program is the one before
+    h_all = dof_half_ranges(hier) * params.range_scale
+    inv_h_all = jnp.where(h_all > 0, 1.0 / jnp.where(h_all > 0, h_all, 1.0), 0.0)
     trunk_on = config.trunk_refine != "none" and _last_trunk_step(hier) is not None  # static
     body_on = config.body_refine and hier.n_steps > 1  # static: a flat hierarchy already searches the whole body
 
@@ -872,12 +918,16 @@ def track_frame(
         start = jnp.where(first, start0, hyp[jnp.argmin(f_hyp)])
         levels = jnp.where(first, state.level, adaptive.TOP_LEVEL)
         scale = jnp.where(first | ~root_step, jnp.float32(1.0), params.recover_scale)
-        pose, out = hierarchy_pass(start, levels, scale, c.i * 1000)
+        # the motion prior around the frame's start (first pass only: the recovery pass leaves the prediction)
+        prior = MotionPrior(start0, inv_h_all, jnp.where(first, params.motion_prior, 0.0))
+        pose, out = hierarchy_pass(start, levels, scale, c.i * 1000, prior)
         refine_evals = jnp.int32(0)  # the trunk and whole-body searches after the hierarchy
         if trunk_on:
-            pose, refine_evals = trunk_search(problem, params, config, pose, jax.random.fold_in(k_frame, 999 + c.i))
+            k_trunk = jax.random.fold_in(k_frame, 999 + c.i)
+            pose, refine_evals = trunk_search(problem, params, config, pose, k_trunk, prior)
         if body_on:
-            pose, body_evals = body_search(problem, params, config, pose, jax.random.fold_in(k_frame, 1999 + c.i))
+            k_body = jax.random.fold_in(k_frame, 1999 + c.i)
+            pose, body_evals = body_search(problem, params, config, pose, k_body, prior)
             refine_evals = refine_evals + body_evals
         f = whole(pose[None])[0]
         z = jnp.where(seen, (f - mem.fitness.mean) / f_dev, 0.0)
