@@ -100,6 +100,7 @@ __all__ = [
     "track_frame",
     "Memory",
     "silhouette_centroid",
+    "MotionPrior",
 ]
 
 

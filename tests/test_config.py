@@ -65,6 +65,8 @@ def test_params_is_the_one_mapping_to_tracker_params(tmp_path):
     assert not bool(given.online)
     hp = load_config(None, {"tracker.method": "hpso", "hpso.inertia": 1.5, "pso.c2": 1.0}).params(12, thresholds=th)
     assert np.all(np.isneginf(np.asarray(hp.tau0))) and float(hp.hpso_inertia) == 1.5 and float(hp.pso.c2) == 1.0
+    assert float(p.motion_prior) == 0.0  # off by default
+    assert float(load_config(None, {"hpso.motion_prior": 0.004}).params(12).motion_prior) == np.float32(0.004)
 
 
 def test_schema_is_derived_from_the_typed_configuration():
@@ -201,6 +203,8 @@ def test_unknown_section_and_key_in_the_wrong_section(tmp_path):
         ("apso: {w0: 1.5}", "apso.w0"),  # w0 > w1
         ("apso: {w0: 0.05}", "apso.w0"),  # below the stopping inertia
         ("pso: {c1: -1}", "pso.c1"),
+        ("hpso: {motion_prior: -0.01}", "hpso.motion_prior"),
+        ("hpso: {motion_prior: .inf}", "hpso.motion_prior"),
         ("pso: {delta_alpha: .nan}", "pso.delta_alpha"),
         ("fitness: {surface_points: 5}", "fitness.surface_points"),
         ("observe: {correct_exposure: 3}", "observe.correct_exposure"),

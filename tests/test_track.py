@@ -17,6 +17,7 @@ from apsojax.adaptive import Thresholds, derive_thresholds
 from apsojax.body import BodyDims
 from apsojax.fitness import FitnessConfig
 from apsojax.limbs import n_candidates
+from apsojax.track import MotionPrior
 
 # the same static configuration as tests/test_cli.py's, so the compiled programs are shared in a session
 TINY_FIT = FitnessConfig(silhouette="paper", surface_points=100, edge_points=100, coverage_points=32)
@@ -142,6 +143,23 @@ def test_apso_uses_fewer_evaluations_than_hpso_with_derived_thresholds(example_s
         # Fig. 2 applied to the step qualities the frame reports
         np.testing.assert_array_equal(lvl, np.where(q >= th.tau1, 0, np.where(q >= th.tau0, 1, 2)))
     assert np.mean(ev) < STEPS * N * 61 + TRUNK + BODY + 1
+
+
+def test_motion_prior_penalty_and_a_dominant_prior_keeps_the_prediction(example_seq, frames):
+    """``hpso.motion_prior`` λ: a pose costs λ Σ ((x − centre) / h)² more; with λ dominant every search of the
+    first pass keeps its centre (frame 1's: the start pose), with λ = 0 (the default) the search moves."""
+    centre = jnp.zeros(31).at[0].set(10.0)
+    inv_h = jnp.zeros(31).at[0].set(0.5).at[7].set(2.0)
+    prior = MotionPrior(centre, inv_h, jnp.float32(0.1))
+    poses = jnp.stack([centre, centre.at[0].add(4.0), centre.at[7].add(1.0).at[20].add(9.0)])
+    np.testing.assert_allclose(np.asarray(prior.penalty(poses)), [0.0, 0.1 * 4.0, 0.1 * 4.0], rtol=1e-6)
+    obs, pose0 = frames
+    tr = _tracker(example_seq, "hpso")  # the 2-trial program of the other hpso tests: λ is an array, no recompile
+    _, free = tr.step(tr.init(pose0, n_trials=2, seed=3), obs[1])
+    tr.params = eqx.tree_at(lambda p: p.motion_prior, tr.params, jnp.float32(1e6))
+    _, held = tr.step(tr.init(pose0, n_trials=2, seed=3), obs[1])
+    assert np.abs(np.asarray(free.pose) - np.asarray(pose0)).max() > 1e-2
+    np.testing.assert_allclose(np.asarray(held.pose), np.broadcast_to(np.asarray(pose0), (2, 31)), atol=1e-5)
 
 
 def test_flat_pso_baseline(example_seq, frames):
