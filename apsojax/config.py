@@ -151,6 +151,7 @@ class HPSOSettings:
     anchor_radius: float = _setting(_CREATE["anchor_radius"], gt=0)
     trunk_inertia: float = _setting(_CREATE["trunk_inertia"], gt=0, le=2)
     motion_prior: float = _setting(_CREATE["motion_prior"], ge=0)
+    motion_prior_scale: float = _setting(_CREATE["motion_prior_scale"], gt=0, inf=True)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -424,6 +425,7 @@ class RunConfig:
             trunk_inertia=self.hpso.trunk_inertia,
             escape_scale=self.apso.escape_scale,
             motion_prior=self.hpso.motion_prior,
+            motion_prior_scale=self.hpso.motion_prior_scale,
         )
 
     def tracker(self, seq, *, frame: int = 0, pose=None, dims=None, hierarchy=None):

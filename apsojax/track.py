@@ -101,6 +101,7 @@ __all__ = [
     "Memory",
     "silhouette_centroid",
     "MotionPrior",
+    "prior_terms",
 ]
 
 
@@ -243,7 +244,8 @@ class TrackerParams(eqx.Module):
     anchor_radius: Float[Array, ""]  # anchor="torso": the trunk band's half-width (mm)
     trunk_inertia: Float[Array, ""]  # trunk_refine: the trunk search's starting inertia A (its box: A/2 × Table 2's)
     escape_scale: Float[Array, ""]  # APSO: > 1: the escape search (a level 3 after w2) with the A = 2 box × this
-    motion_prior: Float[Array, ""]  # λ of the first pass's motion prior, λ Σ_d ((x_d − centre_d) / h_d)² (0: off)
+    motion_prior: Float[Array, ""]  # λ of the first pass's motion prior, λ Σ_d ρ((x_d − centre_d) / h_d) (0: off)
+    prior_inv_c2: Float[Array, ""]  # ... ρ(u) = u² / (1 + u² prior_inv_c2): 1 / c² of `motion_prior_scale` c
 
     @classmethod
     def create(
@@ -273,6 +275,7 @@ class TrackerParams(eqx.Module):
         trunk_inertia: float = 0.5,
         escape_scale: float = 0.0,
         motion_prior: float = 0.0,
+        motion_prior_scale: float = float("inf"),
     ) -> "TrackerParams":
         """Without ``thresholds`` (HPSO, PSO) τ0 = τ1 = −inf: a step never repeats. ``rule`` (APSO): ``"fixed"``
         uses ``thresholds`` (§6.2), ``"online"`` the running statistics; default: fixed when ``thresholds``
@@ -315,6 +318,7 @@ class TrackerParams(eqx.Module):
             trunk_inertia=f(trunk_inertia),
             escape_scale=f(escape_scale),
             motion_prior=f(motion_prior),
+            prior_inv_c2=f(1.0 / motion_prior_scale**2),
         )
 
 
@@ -616,7 +620,8 @@ def _trunk_segments(hier: Hierarchy, hips: bool = False) -> tuple[int, ...]:
 
 class MotionPrior(NamedTuple):
     """The first pass's motion prior (``hpso.motion_prior`` = λ; ours, not in the paper): a pose P costs
-    λ Σ_d ((P_d − centre_d) / h_d)² on top of its fitness, ``centre`` the frame's predicted pose (the swarms'
+    λ Σ_d ρ((P_d − centre_d) / h_d) on top of its fitness, ρ(u) = u² / (1 + u² / c²) (`prior_terms`; c =
+    ``hpso.motion_prior_scale``, inf: u²), ``centre`` the frame's predicted pose (the swarms'
     centre) and h_d the DOF's A = 2 half-range (Table 2's box, × ``range_scale``). Where the images cannot tell
     two poses apart (an arm in front of the torso, RESULTS §23.5) it keeps the one nearer the prediction; a
     move the images support costs little next to the fitness it gains."""
@@ -624,9 +629,17 @@ class MotionPrior(NamedTuple):
     centre: Float[Array, " 31"]
     inv_h: Float[Array, " 31"]  # 1 / h_d, 0 for a DOF no step moves
     lam: Float[Array, ""]
+    inv_c2: Float[Array, ""]  # 1 / c² (0: quadratic)
 
     def penalty(self, poses: Float[Array, "N 31"]) -> Float[Array, " N"]:
-        return self.lam * jnp.sum(jnp.square((poses - self.centre) * self.inv_h), axis=-1)
+        return prior_terms(poses - self.centre, self.inv_h, self.lam, self.inv_c2)
+
+
+def prior_terms(delta, inv_h, lam, inv_c2) -> Float[Array, " N"]:
+    """λ Σ_d u_d² / (1 + u_d² / c²), u = delta × inv_h over the last axis: quadratic (c = inf) or saturating at
+    λ c² a DOF (Geman-McClure), so that a move the images clearly support pays a bounded cost."""
+    u2 = jnp.square(delta * inv_h)
+    return lam * jnp.sum(u2 / (1.0 + u2 * inv_c2), axis=-1)
 
 
 def _refine_box(params: TrackerParams, half, lower, upper, x0) -> tuple[Float[Array, " D"], pso.Bounds]:
@@ -810,7 +823,7 @@ def track_frame(
             # the motion prior of the step's DOFs (the others' terms are a constant of the step)
             ref = jnp.where(xs.dof_valid, prior.centre[xs.dof_index], 0.0)
             inv_h = jnp.where(xs.dof_valid, prior.inv_h[xs.dof_index], 0.0)
-            fn = lambda X, k: data(X, k) + prior.lam * jnp.sum(jnp.square((X - ref) * inv_h), axis=-1)  # noqa: E731
+            fn = lambda X, k: data(X, k) + prior_terms(X - ref, inv_h, prior.lam, prior.inv_c2)  # noqa: E731
             full = xs.half_range * params.range_scale * xs.scale  # the A = 2 box
             floor = jnp.where(xs.dof_valid, jnp.minimum(grow[xs.dof_index], params.box_cap * full), 0.0)
 
@@ -920,7 +933,7 @@ def track_frame(
         levels = jnp.where(first, state.level, adaptive.TOP_LEVEL)
         scale = jnp.where(first | ~root_step, jnp.float32(1.0), params.recover_scale)
         # the motion prior around the frame's start (first pass only: the recovery pass leaves the prediction)
-        prior = MotionPrior(start0, inv_h_all, jnp.where(first, params.motion_prior, 0.0))
+        prior = MotionPrior(start0, inv_h_all, jnp.where(first, params.motion_prior, 0.0), params.prior_inv_c2)
         pose, out = hierarchy_pass(start, levels, scale, c.i * 1000, prior)
         refine_evals = jnp.int32(0)  # the trunk and whole-body searches after the hierarchy
         if trunk_on:

@@ -150,9 +150,14 @@ def test_motion_prior_penalty_and_a_dominant_prior_keeps_the_prediction(example_
     first pass keeps its centre (frame 1's: the start pose), with λ = 0 (the default) the search moves."""
     centre = jnp.zeros(31).at[0].set(10.0)
     inv_h = jnp.zeros(31).at[0].set(0.5).at[7].set(2.0)
-    prior = MotionPrior(centre, inv_h, jnp.float32(0.1))
+    prior = MotionPrior(centre, inv_h, jnp.float32(0.1), jnp.float32(0.0))  # quadratic
     poses = jnp.stack([centre, centre.at[0].add(4.0), centre.at[7].add(1.0).at[20].add(9.0)])
     np.testing.assert_allclose(np.asarray(prior.penalty(poses)), [0.0, 0.1 * 4.0, 0.1 * 4.0], rtol=1e-6)
+    # c = 1 (Geman-McClure): u² / (1 + u²), at most λ a DOF however far
+    robust = prior._replace(inv_c2=jnp.float32(1.0))
+    np.testing.assert_allclose(np.asarray(robust.penalty(poses)), [0.0, 0.1 * 0.8, 0.1 * 0.8], rtol=1e-6)
+    assert float(robust.penalty(centre.at[0].add(1e6)[None])[0]) <= float(np.float32(0.1))
+    assert float(TrackerParams.create().prior_inv_c2) == 0.0  # motion_prior_scale inf: quadratic
     obs, pose0 = frames
     tr = _tracker(example_seq, "hpso")  # the 2-trial program of the other hpso tests: λ is an array, no recompile
     _, free = tr.step(tr.init(pose0, n_trials=2, seed=3), obs[1])
