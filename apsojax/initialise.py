@@ -628,7 +628,8 @@ def _searcher(cameras, dims, up, tracking):
     hier = Hierarchy.build(GLOBAL_STEPS, "whole")
 
     def run(obs, states, scale):
-        params = TrackerParams.create(n_steps=hier.n_steps, range_scale=scale)
+        # no motion prior: a global search is not a frame-to-frame move from its start
+        params = TrackerParams.create(n_steps=hier.n_steps, range_scale=scale, motion_prior=0.0)
         return frame_program(Problem(model, cameras, obs, hier), params, states, tracking)
 
     return body, hier, run

@@ -274,8 +274,8 @@ class TrackerParams(eqx.Module):
         anchor_radius: float = 200.0,
         trunk_inertia: float = 0.5,
         escape_scale: float = 0.0,
-        motion_prior: float = 0.0,
-        motion_prior_scale: float = float("inf"),
+        motion_prior: float = 0.01,
+        motion_prior_scale: float = 1.0,
     ) -> "TrackerParams":
         """Without ``thresholds`` (HPSO, PSO) τ0 = τ1 = −inf: a step never repeats. ``rule`` (APSO): ``"fixed"``
         uses ``thresholds`` (§6.2), ``"online"`` the running statistics; default: fixed when ``thresholds``
@@ -621,10 +621,12 @@ def _trunk_segments(hier: Hierarchy, hips: bool = False) -> tuple[int, ...]:
 class MotionPrior(NamedTuple):
     """The first pass's motion prior (``hpso.motion_prior`` = λ; ours, not in the paper): a pose P costs
     λ Σ_d ρ((P_d − centre_d) / h_d) on top of its fitness, ρ(u) = u² / (1 + u² / c²) (`prior_terms`; c =
-    ``hpso.motion_prior_scale``, inf: u²), ``centre`` the frame's predicted pose (the swarms'
-    centre) and h_d the DOF's A = 2 half-range (Table 2's box, × ``range_scale``). Where the images cannot tell
-    two poses apart (an arm in front of the torso, RESULTS §23.5) it keeps the one nearer the prediction; a
-    move the images support costs little next to the fitness it gains."""
+    ``hpso.motion_prior_scale``, inf: u²), ``centre`` the frame's start (the swarms' centre: the prediction, or
+    the keypoints' pose where it fits better) and h_d the DOF's A = 2 half-range (Table 2's box, ×
+    ``range_scale``). Where the images cannot tell two poses apart (an arm in front of the torso, RESULTS §23.5)
+    it keeps the one nearer the prediction; ρ saturates, so a move the images support costs at most λ c² a DOF
+    (a fast leg pays a bounded price). Default λ = 0.01, c = 1 (one box): the suite −3.9 mm [−5.5, −2.4], 12 of
+    14 sequences better (RESULTS §24.1); the quadratic form (c = inf) held the punches too but lost the kicks."""
 
     centre: Float[Array, " 31"]
     inv_h: Float[Array, " 31"]  # 1 / h_d, 0 for a DOF no step moves

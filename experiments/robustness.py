@@ -55,8 +55,8 @@ LEAD_IN = 10  # frames before a `peak_in` window's fastest frame
 EXAMPLE_MASKS = Path("/work/shared/data/example_walk_truth/silhouettes")
 
 # name -> RunConfig overrides (dotted keys of a config YAML). One line per variant.
-# no extras of ours: no root anchor, recovery, box growth, trunk or whole-body search (before session 12 the
-# trunk search, on by default since session 8, stayed on in these two variants)
+# no extras of ours: no root anchor, recovery, box growth, trunk or whole-body search, motion prior (before
+# session 12 the trunk search, on by default since session 8, stayed on in these two variants)
 _PAPER = {
     "tracker.anchor": "none",
     "tracker.recover": False,
@@ -64,6 +64,7 @@ _PAPER = {
     "tracker.trunk_refine": "none",
     "tracker.body_refine": False,
     "tracker.limb_hypotheses": False,
+    "hpso.motion_prior": 0.0,
 }
 VARIANTS: dict[str, dict] = {
     "hpso": {"tracker.method": "hpso"},  # Table 2, A = 2, with the library's defaults (anchor, growth, recovery)

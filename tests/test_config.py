@@ -65,7 +65,7 @@ def test_params_is_the_one_mapping_to_tracker_params(tmp_path):
     assert not bool(given.online)
     hp = load_config(None, {"tracker.method": "hpso", "hpso.inertia": 1.5, "pso.c2": 1.0}).params(12, thresholds=th)
     assert np.all(np.isneginf(np.asarray(hp.tau0))) and float(hp.hpso_inertia) == 1.5 and float(hp.pso.c2) == 1.0
-    assert float(p.motion_prior) == 0.0  # off by default
+    assert float(p.motion_prior) == np.float32(0.01) and float(p.prior_inv_c2) == 1.0  # λ = 0.01, c = 1
     assert float(load_config(None, {"hpso.motion_prior": 0.004}).params(12).motion_prior) == np.float32(0.004)
 
 

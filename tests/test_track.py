@@ -147,7 +147,7 @@ def test_apso_uses_fewer_evaluations_than_hpso_with_derived_thresholds(example_s
 
 def test_motion_prior_penalty_and_a_dominant_prior_keeps_the_prediction(example_seq, frames):
     """``hpso.motion_prior`` λ: a pose costs λ Σ ((x − centre) / h)² more; with λ dominant every search of the
-    first pass keeps its centre (frame 1's: the start pose), with λ = 0 (the default) the search moves."""
+    first pass keeps its centre (frame 1's: the start pose), with the default (λ = 0.01, c = 1) the search moves."""
     centre = jnp.zeros(31).at[0].set(10.0)
     inv_h = jnp.zeros(31).at[0].set(0.5).at[7].set(2.0)
     prior = MotionPrior(centre, inv_h, jnp.float32(0.1), jnp.float32(0.0))  # quadratic
@@ -157,7 +157,7 @@ def test_motion_prior_penalty_and_a_dominant_prior_keeps_the_prediction(example_
     robust = prior._replace(inv_c2=jnp.float32(1.0))
     np.testing.assert_allclose(np.asarray(robust.penalty(poses)), [0.0, 0.1 * 0.8, 0.1 * 0.8], rtol=1e-6)
     assert float(robust.penalty(centre.at[0].add(1e6)[None])[0]) <= float(np.float32(0.1))
-    assert float(TrackerParams.create().prior_inv_c2) == 0.0  # motion_prior_scale inf: quadratic
+    assert float(TrackerParams.create(motion_prior_scale=float("inf")).prior_inv_c2) == 0.0  # c = inf: quadratic
     obs, pose0 = frames
     tr = _tracker(example_seq, "hpso")  # the 2-trial program of the other hpso tests: λ is an array, no recompile
     _, free = tr.step(tr.init(pose0, n_trials=2, seed=3), obs[1])

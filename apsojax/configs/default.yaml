@@ -79,8 +79,8 @@ hpso:                         # HPSO (§5) and the flat pso baseline
   anchor_gain: 1.0            # tracker.anchor centroid|torso: the swarm centre's root moves by anchor_gain x the centroid's shift
   trunk_inertia: 0.5          # tracker.trunk_refine: the trunk search's starting inertia A (box: A/2 x the A = 2 box; 0.5: 33 moves; ours)
   anchor_radius: 200.0        # tracker.anchor torso: half-width (mm) of the trunk band whose silhouette samples set the centroid
-  motion_prior: 0.0           # lambda: the first pass's searches minimise fitness + lambda * sum_d rho((x_d - centre_d) / h_d), h_d the DOF's A = 2 half-range (0: off; ours)
-  motion_prior_scale: .inf    # c of rho(u) = u^2 / (1 + u^2 / c^2): .inf quadratic, finite: at most lambda * c^2 a DOF (Geman-McClure)
+  motion_prior: 0.01          # lambda: the first pass's searches minimise fitness + lambda * sum_d rho((x_d - centre_d) / h_d), h_d the DOF's A = 2 half-range (0: off, the paper's; ours: the suite -3.9 mm, RESULTS §24.1)
+  motion_prior_scale: 1.0     # c of rho(u) = u^2 / (1 + u^2 / c^2) (Geman-McClure): a DOF costs at most lambda * c^2; .inf: quadratic
 
 apf:                          # the annealed particle filter baseline (Deutscher & Reid 2000; Balan et al. 2005); arrays
   survival: 0.5               # target particle survival rate alpha per layer (sets each layer's beta); the noise variance shrinks by it per layer
