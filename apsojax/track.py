@@ -217,6 +217,9 @@ class TrackerConfig:
         return flat_hierarchy() if self.method == "pso" else hpso_hierarchy(self.scoring)
 
 
+_F32_MAX = float(jnp.finfo(jnp.float32).max)
+
+
 class TrackerParams(eqx.Module):
     """Coefficients (arrays: changing or vmapping them does not recompile)."""
 
@@ -318,7 +321,8 @@ class TrackerParams(eqx.Module):
             trunk_inertia=f(trunk_inertia),
             escape_scale=f(escape_scale),
             motion_prior=f(motion_prior),
-            prior_inv_c2=f(1.0 / motion_prior_scale**2),
+            # (clipped to float32's largest: a tiny c must not make 0 × inf = NaN at the centre)
+            prior_inv_c2=f(min(1.0 / float(motion_prior_scale) / float(motion_prior_scale), _F32_MAX)),
         )
 
 

@@ -17,7 +17,7 @@ from apsojax.adaptive import Thresholds, derive_thresholds
 from apsojax.body import BodyDims
 from apsojax.fitness import FitnessConfig
 from apsojax.limbs import n_candidates
-from apsojax.track import MotionPrior
+from apsojax.track import MotionPrior, prior_terms
 
 # the same static configuration as tests/test_cli.py's, so the compiled programs are shared in a session
 TINY_FIT = FitnessConfig(silhouette="paper", surface_points=100, edge_points=100, coverage_points=32)
@@ -158,6 +158,8 @@ def test_motion_prior_penalty_and_a_dominant_prior_keeps_the_prediction(example_
     np.testing.assert_allclose(np.asarray(robust.penalty(poses)), [0.0, 0.1 * 0.8, 0.1 * 0.8], rtol=1e-6)
     assert float(robust.penalty(centre.at[0].add(1e6)[None])[0]) <= float(np.float32(0.1))
     assert float(TrackerParams.create(motion_prior_scale=float("inf")).prior_inv_c2) == 0.0  # c = inf: quadratic
+    tiny = TrackerParams.create(motion_prior_scale=1e-30).prior_inv_c2  # a hostile c: finite, never NaN
+    assert np.all(np.isfinite(np.asarray(prior_terms(jnp.zeros((2, 31)).at[1, 0].set(3.0), inv_h, 0.1, tiny))))
     obs, pose0 = frames
     tr = _tracker(example_seq, "hpso")  # the 2-trial program of the other hpso tests: λ is an array, no recompile
     _, free = tr.step(tr.init(pose0, n_trials=2, seed=3), obs[1])
