@@ -52,6 +52,11 @@ scores, every frame, each limb set to each configuration of a fixed library (the
 and starts one particle on each limb's best one where it beats the estimate: a kicking leg or a punching arm
 that left every box within a frame or two is put back where the images show it (RESULTS §22).
 
+The motion prior (issue 9; `MotionPrior`, ``hpso.motion_prior``): in the frame's first pass every search adds
+λ Σ_d ρ((x_d − s_d) / h_d) to the fitness it minimises (s the frame's start, h_d the DOF's A = 2 half-range,
+ρ saturating at c boxes): where the fitness cannot tell poses apart (an arm in front of the torso) the one the
+motion predicts is kept, while a DOF the images move far pays at most λ c² (RESULTS §24).
+
 Lost-track detection and recovery (issue 9): the whole-body fitness of the frame's estimate is compared with
 its running statistics (`adaptive.RunningStats`); more than `lost_k` deviations worse is *lost*. A lost frame is
 searched once more, inside the same program (a ``lax.while_loop`` of passes, so under vmap the extra pass
