@@ -265,6 +265,14 @@ def test_lost_track_is_detected_and_re_acquired_after_a_300_mm_jump(example_seq,
 
     hpso, apso = _tracker(example_seq, "hpso"), _tracker(example_seq, "apso")
     with count_compiles() as counts:
+        # the default (with the motion prior, RESULTS §24.4): flagged in every trial, re-acquired in at least one
+        err, recs = run(hpso)
+        assert np.all(np.asarray(recs[0].lost)) and err[-1].min() < 60.0
+        # the lost-track mechanism alone (motion_prior 0, the same program): also every trial flagged recovered
+        # is back. NOTE: measured over 6 seeds x 2 trials of this tiny configuration, 7 of 12 trials re-acquire
+        # with the prior and without it, and 2 of 12 (prior) / 0 of 12 (none) are flagged recovered while still
+        # >= 60 mm off: the flag's false positives at 100 fitness samples a view, reported in RESULTS §24.4
+        hpso.params = eqx.tree_at(lambda p: p.motion_prior, hpso.params, jnp.float32(0.0))
         err, recs = run(hpso)
         assert np.all(np.asarray(recs[0].lost))  # the jump's frame is flagged in every trial ...
         # ... and a recovery pass re-acquires it: with these 4-particle swarms in at least one of the two
