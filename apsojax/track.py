@@ -642,8 +642,14 @@ class MotionPrior(NamedTuple):
     lam: Float[Array, ""]
     inv_c2: Float[Array, ""]  # 1 / c² (0: quadratic)
 
-    def penalty(self, poses: Float[Array, "N 31"]) -> Float[Array, " N"]:
+    def penalty(self, poses: Float[Array, "N D"]) -> Float[Array, " N"]:
         return prior_terms(poses - self.centre, self.inv_h, self.lam, self.inv_c2)
+
+    def on(self, dof_index: Int[Array, " D"], dof_valid: Bool[Array, " D"]) -> "MotionPrior":
+        """The prior of a step's DOFs (padded slots cost nothing; the other DOFs' terms are a constant of the
+        step)."""
+        take = lambda a: jnp.where(dof_valid, a[dof_index], 0.0)  # noqa: E731
+        return self._replace(centre=take(self.centre), inv_h=take(self.inv_h))
 
 
 def prior_terms(delta, inv_h, lam, inv_c2) -> Float[Array, " N"]:
@@ -831,10 +837,8 @@ def track_frame(
             lower = jnp.where(xs.dof_valid, body.lower[xs.dof_index], 0.0)
             upper = jnp.where(xs.dof_valid, body.upper[xs.dof_index], 0.0)
             data = _step_fitness(problem, pose, xs, fcfg, use_partial)
-            # the motion prior of the step's DOFs (the others' terms are a constant of the step)
-            ref = jnp.where(xs.dof_valid, prior.centre[xs.dof_index], 0.0)
-            inv_h = jnp.where(xs.dof_valid, prior.inv_h[xs.dof_index], 0.0)
-            fn = lambda X, k: data(X, k) + prior_terms(X - ref, inv_h, prior.lam, prior.inv_c2)  # noqa: E731
+            step_prior = prior.on(xs.dof_index, xs.dof_valid)
+            fn = lambda X, k: data(X, k) + step_prior.penalty(X)  # noqa: E731
             full = xs.half_range * params.range_scale * xs.scale  # the A = 2 box
             floor = jnp.where(xs.dof_valid, jnp.minimum(grow[xs.dof_index], params.box_cap * full), 0.0)
 
